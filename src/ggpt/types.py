@@ -1,0 +1,332 @@
+"""Plain data types that move between the stages of ggpt.
+
+Conventions (DESIGN.md section 3): OpenCV camera axes, 4x4 world-to-camera
+extrinsics, 3x3 linear pinhole intrinsics with the top-left pixel centre at
+(0, 0), pixel coordinates (x, y) = (column, row). All tensors are float32 on the
+CPU unless a stage moves them; every constructor validates shapes, dtypes and
+finiteness, so a bad array fails where it enters, not three stages later.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import torch
+from torch import Tensor
+
+
+class ValidationError(ValueError):
+    """Raised when data entering ggpt has the wrong shape, dtype or values."""
+
+
+def _check(t: object, name: str, shape: tuple, *, dtype_kind: str = "float",
+           finite: bool = True, source: str = "") -> Tensor:
+    """Check a tensor against an expected shape; ``None`` entries are free, ints fixed.
+
+    Returns the tensor (floats converted to float32).
+    """
+    where = f" in {source}" if source else ""
+    if not isinstance(t, Tensor):
+        raise ValidationError(f"{name}{where}: expected a torch.Tensor of shape {_fmt(shape)}, got {type(t).__name__}")
+    if t.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, t.shape)):
+        raise ValidationError(f"{name}{where}: expected shape {_fmt(shape)}, got {tuple(t.shape)}")
+    if dtype_kind == "float":
+        if not t.is_floating_point():
+            raise ValidationError(f"{name}{where}: expected a floating-point array, got {t.dtype}")
+        t = t.float()
+        if finite and t.numel() and not torch.isfinite(t).all():
+            bad = int((~torch.isfinite(t)).sum())
+            raise ValidationError(f"{name}{where}: {bad} non-finite values (NaN or inf); expected all finite")
+    elif dtype_kind == "bool" and t.dtype != torch.bool:
+        raise ValidationError(f"{name}{where}: expected dtype bool, got {t.dtype}")
+    elif dtype_kind == "int" and (t.is_floating_point() or t.dtype == torch.bool):
+        raise ValidationError(f"{name}{where}: expected an integer dtype, got {t.dtype}")
+    return t
+
+
+def _fmt(shape: tuple) -> str:
+    return "(" + ", ".join("?" if s is None else str(s) for s in shape) + ")"
+
+
+@dataclass
+class Cameras:
+    """N pinhole cameras at one image size.
+
+    Attributes:
+        extrinsics: (N, 4, 4) world-to-camera.
+        intrinsics: (N, 3, 3) linear pinhole, pixel centre (0, 0) top-left.
+        width, height: the image size these intrinsics refer to.
+    """
+
+    extrinsics: Tensor
+    intrinsics: Tensor
+    width: int
+    height: int
+    source: str = field(default="", repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        self.extrinsics = _check(self.extrinsics, "extrinsics", (None, 4, 4), source=self.source)
+        n = self.extrinsics.shape[0]
+        self.intrinsics = _check(self.intrinsics, "intrinsics", (n, 3, 3), source=self.source)
+        bottom = self.extrinsics[:, 3]
+        expected = torch.tensor([0.0, 0.0, 0.0, 1.0])
+        if not torch.allclose(bottom, expected.expand_as(bottom), atol=1e-4):
+            raise ValidationError(f"extrinsics{' in ' + self.source if self.source else ''}: "
+                                  "last row of every 4x4 matrix must be [0, 0, 0, 1]")
+        if (self.intrinsics[:, 0, 0] <= 0).any() or (self.intrinsics[:, 1, 1] <= 0).any():
+            raise ValidationError(f"intrinsics{' in ' + self.source if self.source else ''}: focal lengths must be positive")
+        if self.width <= 0 or self.height <= 0:
+            raise ValidationError(f"camera image size must be positive, got {self.width}x{self.height}")
+
+    def __len__(self) -> int:
+        return self.extrinsics.shape[0]
+
+    @property
+    def R(self) -> Tensor:
+        """(N, 3, 3) world-to-camera rotations."""
+        return self.extrinsics[:, :3, :3]
+
+    @property
+    def t(self) -> Tensor:
+        """(N, 3) world-to-camera translations."""
+        return self.extrinsics[:, :3, 3]
+
+    @property
+    def centers(self) -> Tensor:
+        """(N, 3) camera centres in world coordinates."""
+        return -(self.R.transpose(1, 2) @ self.t[..., None])[..., 0]
+
+    @property
+    def proj(self) -> Tensor:
+        """(N, 3, 4) projection matrices K @ [R | t]."""
+        return self.intrinsics @ self.extrinsics[:, :3]
+
+    def subset(self, idx: list[int] | Tensor) -> "Cameras":
+        return replace(self, extrinsics=self.extrinsics[idx], intrinsics=self.intrinsics[idx])
+
+    def scaled(self, width: int, height: int) -> "Cameras":
+        """The same cameras for images resized to ``width`` x ``height``."""
+        from ggpt.geometry.camera import scale_intrinsics
+
+        K = scale_intrinsics(self.intrinsics, width / self.width, height / self.height)
+        return replace(self, intrinsics=K, width=width, height=height)
+
+
+@dataclass
+class Views:
+    """N images at working resolution.
+
+    Attributes:
+        images: (N, H, W, 3) float32 RGB in [0, 1].
+        names: N file names (stems identify the view in every output).
+        original_sizes: N (width, height) of the files as read.
+    """
+
+    images: Tensor
+    names: list[str]
+    original_sizes: list[tuple[int, int]]
+
+    def __post_init__(self) -> None:
+        self.images = _check(self.images, "images", (None, None, None, 3))
+        n = self.images.shape[0]
+        if len(self.names) != n or len(self.original_sizes) != n:
+            raise ValidationError(f"Views: {n} images but {len(self.names)} names and "
+                                  f"{len(self.original_sizes)} original sizes")
+
+    def __len__(self) -> int:
+        return self.images.shape[0]
+
+    @property
+    def height(self) -> int:
+        return self.images.shape[1]
+
+    @property
+    def width(self) -> int:
+        return self.images.shape[2]
+
+    def gray(self) -> Tensor:
+        """(N, H, W) luminance in [0, 1]."""
+        w = torch.tensor([0.299, 0.587, 0.114], dtype=self.images.dtype)
+        return self.images @ w
+
+    def subset(self, idx: list[int]) -> "Views":
+        return Views(self.images[idx], [self.names[i] for i in idx], [self.original_sizes[i] for i in idx])
+
+
+@dataclass
+class Prior:
+    """A feed-forward prediction: dense point maps, confidence and cameras.
+
+    Attributes:
+        points: (N, H, W, 3) point maps in one (arbitrary similarity) world frame.
+        conf: (N, H, W) confidence, larger is more confident (any positive scale).
+        cameras: the predicted cameras at the same H, W.
+    """
+
+    points: Tensor
+    conf: Tensor
+    cameras: Cameras
+    source: str = field(default="", repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        self.points = _check(self.points, "points", (None, None, None, 3), source=self.source)
+        n, h, w, _ = self.points.shape
+        self.conf = _check(self.conf, "conf", (n, h, w), source=self.source)
+        if len(self.cameras) != n:
+            raise ValidationError(f"prior{' ' + self.source if self.source else ''}: {n} point maps but "
+                                  f"{len(self.cameras)} cameras")
+        if (self.cameras.width, self.cameras.height) != (w, h):
+            raise ValidationError(f"prior{' ' + self.source if self.source else ''}: point maps are {w}x{h} but "
+                                  f"cameras refer to {self.cameras.width}x{self.cameras.height}")
+
+    def __len__(self) -> int:
+        return self.points.shape[0]
+
+    def subset(self, idx: list[int]) -> "Prior":
+        return Prior(self.points[idx], self.conf[idx], self.cameras.subset(idx))
+
+
+@dataclass
+class GroundTruth:
+    """Metric ground truth of a scene at working resolution.
+
+    Attributes:
+        depths: (N, H, W) z-depth in metres; 0 marks invalid.
+        cameras: metric cameras at the same H, W.
+    """
+
+    depths: Tensor
+    cameras: Cameras
+
+    def __post_init__(self) -> None:
+        self.depths = _check(self.depths, "depths", (None, None, None), finite=False)
+        self.depths = torch.where(torch.isfinite(self.depths) & (self.depths > 0), self.depths,
+                                  torch.zeros_like(self.depths))
+        n, h, w = self.depths.shape
+        if len(self.cameras) != n:
+            raise ValidationError(f"ground truth: {n} depth maps but {len(self.cameras)} cameras")
+        if (self.cameras.width, self.cameras.height) != (w, h):
+            raise ValidationError(f"ground truth: depth maps are {w}x{h} but cameras refer to "
+                                  f"{self.cameras.width}x{self.cameras.height}")
+
+    @property
+    def valid(self) -> Tensor:
+        """(N, H, W) bool, pixels with a depth measurement."""
+        return self.depths > 0
+
+    def points(self) -> Tensor:
+        """(N, H, W, 3) ground-truth world points (invalid pixels hold garbage; use ``valid``)."""
+        from ggpt.geometry.camera import depth_to_world
+
+        return depth_to_world(self.depths, self.cameras.extrinsics, self.cameras.intrinsics)
+
+    def subset(self, idx: list[int]) -> "GroundTruth":
+        return GroundTruth(self.depths[idx], self.cameras.subset(idx))
+
+
+@dataclass
+class Scene:
+    """Everything known about one scene: its views and optionally ground truth and a prior."""
+
+    views: Views
+    gt: GroundTruth | None = None
+    prior: Prior | None = None
+    root: str = ""
+
+    def __len__(self) -> int:
+        return len(self.views)
+
+
+@dataclass
+class Matches:
+    """Dense pairwise correspondences between N views at working resolution.
+
+    Attributes:
+        warp: (N, N, H, W, 2) T[i, k, v, u] = pixel (x, y) in view k of pixel (u, v) of view i.
+        certainty: (N, N, H, W) C in [0, 1]; the diagonal is zero.
+        cycle_error: (N, N, H, W) |T[k, i, T[i, k, u]] - u| in pixels (inf where undefined).
+    """
+
+    warp: Tensor
+    certainty: Tensor
+    cycle_error: Tensor
+
+    def __post_init__(self) -> None:
+        self.warp = _check(self.warp, "warp", (None, None, None, None, 2), finite=False)
+        n, n2, h, w, _ = self.warp.shape
+        if n != n2:
+            raise ValidationError(f"warp: expected (N, N, H, W, 2), got {tuple(self.warp.shape)}")
+        self.certainty = _check(self.certainty, "certainty", (n, n, h, w))
+        self.cycle_error = _check(self.cycle_error, "cycle_error", (n, n, h, w), finite=False)
+
+    def __len__(self) -> int:
+        return self.warp.shape[0]
+
+
+@dataclass
+class SfMResult:
+    """The output of the SfM stage.
+
+    Attributes:
+        cameras: cameras after bundle adjustment (the prior's where BA failed).
+        points: (M, 3) triangulated sparse cloud X_s in the prior's frame.
+        colors: (M, 3) float RGB in [0, 1].
+        obs_point: (K,) long, index into ``points`` of each observation.
+        obs_view: (K,) long, the view of each observation.
+        obs_pixel: (K, 2) float (x, y) pixel of each observation.
+        guidance: (N, H, W, 3) X_s averaged per pixel (the links x_{d->s}); zero where unlinked.
+        guidance_mask: (N, H, W) bool, pixels linked to X_s.
+        excluded_views: views left out of BA and DLT (no matches to any other view).
+        ba_converged: whether BA succeeded (False means the prior's cameras were kept).
+        timings: seconds per sub-stage.
+    """
+
+    cameras: Cameras
+    points: Tensor
+    colors: Tensor
+    obs_point: Tensor
+    obs_view: Tensor
+    obs_pixel: Tensor
+    guidance: Tensor
+    guidance_mask: Tensor
+    excluded_views: list[int] = field(default_factory=list)
+    ba_converged: bool = True
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.points = _check(self.points, "points", (None, 3))
+        m = self.points.shape[0]
+        self.colors = _check(self.colors, "colors", (m, 3))
+        self.obs_point = _check(self.obs_point, "obs_point", (None,), dtype_kind="int")
+        k = self.obs_point.shape[0]
+        self.obs_view = _check(self.obs_view, "obs_view", (k,), dtype_kind="int")
+        self.obs_pixel = _check(self.obs_pixel, "obs_pixel", (k, 2))
+        n = len(self.cameras)
+        self.guidance = _check(self.guidance, "guidance", (n, self.cameras.height, self.cameras.width, 3))
+        self.guidance_mask = _check(self.guidance_mask, "guidance_mask", (n, self.cameras.height, self.cameras.width),
+                                    dtype_kind="bool")
+
+
+@dataclass
+class Reconstruction:
+    """The final product: refined dense point maps and cameras.
+
+    Attributes:
+        points: (N, H, W, 3) refined dense point maps X^_d.
+        conf: (N, H, W) confidence of the refinement (or the prior's).
+        cameras: the cameras that go with the points.
+        colors: (N, H, W, 3) RGB in [0, 1].
+        method: which refiner produced it ("prior", "baseline", "ggpt").
+    """
+
+    points: Tensor
+    conf: Tensor
+    cameras: Cameras
+    colors: Tensor
+    method: str = "prior"
+
+    def __post_init__(self) -> None:
+        self.points = _check(self.points, "points", (None, None, None, 3))
+        n, h, w, _ = self.points.shape
+        self.conf = _check(self.conf, "conf", (n, h, w))
+        self.colors = _check(self.colors, "colors", (n, h, w, 3))
