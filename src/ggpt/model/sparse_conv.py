@@ -1,0 +1,146 @@
+"""Submanifold 3x3x3 sparse convolution in plain PyTorch (the conv of PTv3's xCPE).
+
+Outputs exist only at occupied voxels, and only occupied neighbours contribute
+(Graham et al. 2018). The neighbour map is built once per level from sorted voxel
+keys and ``torch.searchsorted``, and shared by every conv of the level, encoder
+and decoder alike. The conv itself gathers the rows of each of the 27 offsets and
+multiplies them by that offset's weight.
+
+Several points may share a voxel (the finest level of a dense chunk). The conv
+then acts on the voxel means of the point features and gives every point the
+output of its voxel; with one point per voxel it is the ordinary submanifold conv.
+
+Offset ``k = 9 (dx + 1) + 3 (dy + 1) + (dz + 1)`` reads the voxel at
+``(x + dx, y + dy, z + dz)``; weight ``[k]`` is ``conv3d`` weight ``[:, :, dx+1, dy+1, dz+1]``
+transposed, with grid axes (x, y, z) as the dense axes (D, H, W).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+_COORD_BITS = 16  # per axis, after shifting by one so that x - 1 >= 0
+_CENTRE = 13
+
+
+def _offsets(device: torch.device) -> Tensor:
+    r = torch.arange(-1, 2, device=device)
+    return torch.cartesian_prod(r, r, r)  # (27, 3), k = 9 (dx+1) + 3 (dy+1) + (dz+1)
+
+
+def _pack(grid: Tensor, batch: Tensor) -> Tensor:
+    g = grid + 1
+    return ((batch << (3 * _COORD_BITS)) | (g[..., 0] << (2 * _COORD_BITS))
+            | (g[..., 1] << _COORD_BITS) | g[..., 2])
+
+
+@dataclass
+class NeighbourMap:
+    """Submanifold neighbourhoods of one level.
+
+    Attributes:
+        index: (R, 27) int64 row of each neighbour, -1 where the voxel is empty.
+            Rows are points when ``point_voxel`` is None, else voxels.
+        point_voxel: (N,) int64 voxel of each point, or None when every point
+            has a voxel of its own (then rows are points).
+        out_rows, in_rows: (E,) int64 pairs of existing neighbours, grouped by offset.
+        splits: 28 boundaries into ``out_rows``; offset k owns ``splits[k]:splits[k+1]``.
+    """
+
+    index: Tensor
+    point_voxel: Tensor | None
+    out_rows: Tensor
+    in_rows: Tensor
+    splits: list[int]
+
+    @property
+    def num_rows(self) -> int:
+        return self.index.shape[0]
+
+
+def build_neighbour_map(grid: Tensor, batch: Tensor) -> NeighbourMap:
+    """Neighbour map of the occupied voxels of a batch of point sets.
+
+    Args:
+        grid: (N, 3) int64 voxel coordinates in [0, 2^16 - 2).
+        batch: (N,) int64 batch index; voxels of different elements never touch.
+    Returns:
+        ``NeighbourMap`` over points (all voxels distinct) or voxels (shared voxels).
+    """
+    if grid.ndim != 2 or grid.shape[1] != 3 or grid.dtype != torch.long:
+        raise ValueError(f"sparse_conv: grid must be (N, 3) int64, got {tuple(grid.shape)} {grid.dtype}")
+    if grid.numel() and (grid.min() < 0 or grid.max() >= (1 << _COORD_BITS) - 2):
+        raise ValueError(f"sparse_conv: grid coordinates must lie in [0, {(1 << _COORD_BITS) - 2}), "
+                         f"got [{int(grid.min())}, {int(grid.max())}]")
+    keys, point_voxel = torch.unique(_pack(grid, batch), return_inverse=True)
+    n_vox = keys.shape[0]
+    vox_first = torch.full((n_vox,), grid.shape[0], dtype=torch.long, device=grid.device)
+    vox_first.scatter_reduce_(0, point_voxel, torch.arange(grid.shape[0], device=grid.device), "amin")
+    vgrid, vbatch = grid[vox_first], batch[vox_first]
+    query = _pack(vgrid[:, None, :] + _offsets(grid.device), vbatch[:, None])  # (V, 27)
+    pos = torch.searchsorted(keys, query).clamp_(max=n_vox - 1)
+    index = torch.where(keys[pos] == query, pos, -1)
+    if n_vox == grid.shape[0]:  # one point per voxel: index points directly
+        index = vox_first[index.clamp(min=0)].masked_fill_(index < 0, -1)[point_voxel]
+        point_voxel = None
+    exists = (index >= 0).T  # (27, R)
+    offset_id, out_rows = exists.nonzero(as_tuple=True)
+    in_rows = index[out_rows, offset_id]
+    splits = [0] + torch.cumsum(exists.sum(1), 0).tolist()
+    return NeighbourMap(index, point_voxel, out_rows, in_rows, splits)
+
+
+def submanifold_conv3d(feat: Tensor, nmap: NeighbourMap, weight: Tensor, bias: Tensor | None = None) -> Tensor:
+    """3x3x3 submanifold convolution.
+
+    Args:
+        feat: (N, C_in) point features.
+        nmap: the level's ``NeighbourMap``.
+        weight: (27, C_in, C_out), one matrix per offset.
+        bias: (C_out,) or None.
+    Returns:
+        (N, C_out) output at every point.
+    """
+    if weight.shape[0] != 27 or weight.shape[1] != feat.shape[1]:
+        raise ValueError(f"sparse_conv: weight must be (27, {feat.shape[1]}, C_out), got {tuple(weight.shape)}")
+    if nmap.point_voxel is None:
+        rows = feat
+    else:
+        rows = feat.new_zeros(nmap.num_rows, feat.shape[1]).scatter_reduce_(
+            0, nmap.point_voxel[:, None].expand_as(feat), feat, "mean", include_self=False)
+    out = rows @ weight[_CENTRE]
+    for k in range(27):
+        lo, hi = nmap.splits[k], nmap.splits[k + 1]
+        if k == _CENTRE or lo == hi:
+            continue
+        out.index_add_(0, nmap.out_rows[lo:hi], rows[nmap.in_rows[lo:hi]] @ weight[k])
+    if bias is not None:
+        out = out + bias
+    return out if nmap.point_voxel is None else out[nmap.point_voxel]
+
+
+class SubMConv3d(nn.Module):
+    """Module wrapper of ``submanifold_conv3d`` with a (27, C_in, C_out) weight.
+
+    Args:
+        in_channels: C_in.
+        out_channels: C_out.
+        bias: whether to add a learnable bias.
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, bias: bool = True) -> None:
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(27, in_channels, out_channels))
+        self.bias = nn.Parameter(torch.zeros(out_channels)) if bias else None
+        bound = 1.0 / math.sqrt(27 * in_channels)  # the fan-in bound nn.Conv3d uses
+        nn.init.uniform_(self.weight, -bound, bound)
+        if self.bias is not None:
+            nn.init.uniform_(self.bias, -bound, bound)
+
+    def forward(self, feat: Tensor, nmap: NeighbourMap) -> Tensor:
+        """Args: feat (N, C_in); nmap the level's map. Returns (N, C_out)."""
+        return submanifold_conv3d(feat, nmap, self.weight, self.bias)
