@@ -1,0 +1,157 @@
+"""Evaluation metrics exactly as the paper's supplementary C.3 and D.
+
+- Point AUC@tau: recall of per-pixel Euclidean error at integer thresholds 1..tau cm, averaged.
+- Depth: absolute relative error and inlier ratio max(d/d*, d*/d) < 1.01 / 1.03.
+- Camera AUC@1/5/10 deg: over all view pairs, error = max(rotation angle, translation-direction
+  angle) of the relative pose; recall at integer thresholds 1..tau deg, averaged (the
+  histogram-cumsum form of the VGGT / MapAnything evaluation code).
+- SfM accuracy / completeness at a threshold: nearest neighbours both ways (cKDTree).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from ggpt.geometry.align import Sim3, apply_sim3, robust_sim3
+from ggpt.geometry.camera import transform_points
+from ggpt.geometry.rotation import angle_between, rotation_angle
+from ggpt.types import Cameras, GroundTruth
+
+
+def auc(errors: Tensor | np.ndarray, tau: int, unit: float = 1.0) -> float:
+    """AUC@tau in percent: mean over k = 1..tau of the share of errors below k * unit.
+
+    Args:
+        errors: (P,) errors (non-finite entries count as failures).
+        tau: the largest integer threshold.
+        unit: size of one threshold step in the errors' unit (0.01 for cm on metre errors).
+    """
+    e = torch.as_tensor(errors, dtype=torch.float64).reshape(-1)
+    if e.numel() == 0:
+        return float("nan")
+    e = torch.where(torch.isfinite(e), e, torch.full_like(e, float("inf")))
+    thresholds = torch.arange(1, tau + 1, dtype=torch.float64) * unit
+    recall = (e[None, :] < thresholds[:, None]).double().mean(dim=1)
+    return float(recall.mean() * 100.0)
+
+
+def point_errors(pred: Tensor, gt: Tensor, valid: Tensor) -> Tensor:
+    """(P,) Euclidean errors of aligned predicted points at valid ground-truth pixels."""
+    return (pred[valid] - gt[valid]).norm(dim=-1)
+
+
+def depth_metrics(pred_depth: Tensor, gt_depth: Tensor, valid: Tensor) -> dict[str, float]:
+    """Rel (percent) and inlier ratios at 1.01 / 1.03 (percent) over valid pixels with positive prediction."""
+    d, g = pred_depth[valid].double(), gt_depth[valid].double()
+    rel = ((d - g).abs() / g)
+    ratio = torch.maximum(d / g, g / d)
+    ratio = torch.where(d > 0, ratio, torch.full_like(ratio, float("inf")))
+    return {"depth_rel": float(rel.mean() * 100), "depth_inlier_1.01": float((ratio < 1.01).double().mean() * 100),
+            "depth_inlier_1.03": float((ratio < 1.03).double().mean() * 100)}
+
+
+def relative_pose_errors(pred_ext: Tensor, gt_ext: Tensor, ambiguous_direction: bool = True) -> tuple[Tensor, Tensor]:
+    """Rotation and translation-direction errors (degrees) of relative poses over all pairs i < j.
+
+    The relative pose of pair (i, j) maps camera i to camera j: E_j @ E_i^-1. With
+    ``ambiguous_direction`` the translation angle is min(a, 180 - a), as in the VGGT evaluation.
+
+    Returns:
+        (P,) rotation errors and (P,) translation-direction errors for P = N (N - 1) / 2 pairs.
+    """
+    n = pred_ext.shape[0]
+    i, j = torch.triu_indices(n, n, offset=1)
+
+    def rel(E: Tensor) -> Tensor:
+        E = E.double()
+        return E[j] @ torch.linalg.inv(E[i])
+
+    rp, rg = rel(pred_ext), rel(gt_ext)
+    r_err = rotation_angle(rp[:, :3, :3].transpose(1, 2) @ rg[:, :3, :3])
+    t_err = angle_between(rp[:, :3, 3], rg[:, :3, 3])
+    if ambiguous_direction:
+        t_err = torch.minimum(t_err, 180.0 - t_err)
+    return r_err, t_err
+
+
+def pose_auc(pred: Cameras, gt: Cameras, taus: tuple[int, ...] = (1, 5, 10)) -> dict[str, float]:
+    """Camera AUC@tau (percent) for every tau, keys ``pose_auc{tau}``."""
+    r, t = relative_pose_errors(pred.extrinsics, gt.extrinsics)
+    err = torch.maximum(r, t)
+    return {f"pose_auc{tau}": auc(err, tau) for tau in taus}
+
+
+def accuracy_completeness(pred: Tensor | np.ndarray, gt: Tensor | np.ndarray, threshold: float) -> tuple[float, float]:
+    """SfM accuracy and completeness (percent) at ``threshold``.
+
+    Accuracy: share of predicted points within ``threshold`` of their nearest ground-truth point.
+    Completeness: share of ground-truth points within ``threshold`` of their nearest prediction.
+    """
+    from scipy.spatial import cKDTree
+
+    p = np.asarray(pred, dtype=np.float64).reshape(-1, 3)
+    g = np.asarray(gt, dtype=np.float64).reshape(-1, 3)
+    if len(p) == 0 or len(g) == 0:
+        return 0.0, 0.0
+    d_pg, _ = cKDTree(g).query(p, k=1, workers=-1)
+    d_gp, _ = cKDTree(p).query(g, k=1, workers=-1)
+    return float((d_pg < threshold).mean() * 100), float((d_gp < threshold).mean() * 100)
+
+
+@dataclass
+class AlignedPrediction:
+    """A prediction brought into the metric ground-truth frame."""
+
+    points: Tensor  # (N, H, W, 3)
+    extrinsics: Tensor | None  # (N, 4, 4) in the ground-truth frame, metric
+    sim: Sim3
+
+
+def align_to_gt(points: Tensor, gt: GroundTruth, extrinsics: Tensor | None = None, robust: bool = True,
+                max_error: float = 0.03, min_inlier_ratio: float = 0.8) -> AlignedPrediction:
+    """Similarity-align predicted point maps (N, H, W, 3) to ground truth on valid pixels."""
+    valid = gt.valid
+    gt_pts = gt.points()
+    if robust:
+        sim = robust_sim3(points[valid], gt_pts[valid], max_error=max_error, min_inlier_ratio=min_inlier_ratio)
+    else:
+        from ggpt.geometry.align import umeyama
+
+        sim = umeyama(points[valid], gt_pts[valid])
+    aligned = apply_sim3(sim, points)
+    ext = sim.transform_extrinsics(extrinsics) if extrinsics is not None else None
+    return AlignedPrediction(aligned, ext, sim)
+
+
+def evaluate_points(points: Tensor, gt: GroundTruth, cameras: Cameras | None = None,
+                    taus: tuple[int, ...] = (5, 10)) -> dict[str, float | None]:
+    """All metrics of a dense prediction against ground truth (percent; None where undefined).
+
+    Points are aligned by robust Sim3. Depth is the z of each aligned pixel point in its own
+    (aligned) predicted camera; without cameras the ground-truth cameras are used. Pose AUC needs
+    predicted cameras.
+    """
+    al = align_to_gt(points, gt, cameras.extrinsics if cameras is not None else None)
+    valid = gt.valid
+    err = point_errors(al.points, gt.points(), valid)
+    out: dict[str, float | None] = {f"auc{tau}": auc(err, tau, unit=0.01) for tau in taus}
+    n, h, w, _ = points.shape
+    ext = al.extrinsics if al.extrinsics is not None else gt.cameras.extrinsics
+    depth = transform_points(ext, al.points.reshape(n, -1, 3))[..., 2].reshape(n, h, w)
+    out.update(depth_metrics(depth, gt.depths, valid))
+    if cameras is not None:
+        out.update(pose_auc(cameras, gt.cameras))
+    else:
+        out.update({"pose_auc1": None, "pose_auc5": None, "pose_auc10": None})
+    out["sim3_inlier_ratio"] = al.sim.inlier_ratio * 100
+    out["median_error_cm"] = float(err.median() * 100) if err.numel() else None
+    return out
+
+
+def evaluate_prior(prior, gt: GroundTruth, taus: tuple[int, ...] = (5, 10)) -> dict[str, float | None]:
+    """``evaluate_points`` for a ``Prior`` (its point maps and its cameras)."""
+    return evaluate_points(prior.points, gt, prior.cameras, taus)

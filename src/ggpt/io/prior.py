@@ -1,0 +1,52 @@
+"""Prior files: ``.npz`` with points (N,H,W,3), conf (N,H,W), extrinsics (N,4,4), intrinsics (N,3,3)."""
+
+from __future__ import annotations
+
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ggpt.types import Cameras, Prior, ValidationError
+
+PRIOR_KEYS = ("points", "conf", "extrinsics", "intrinsics")
+
+
+def read_prior(path: str | Path) -> Prior:
+    """Read and validate a prior ``.npz`` (every failure names the file and what was expected)."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"prior {path} does not exist")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            missing = [k for k in PRIOR_KEYS if k not in data]
+            if missing:
+                raise ValidationError(f"prior {path}: missing keys {missing}; expected {list(PRIOR_KEYS)}")
+            arrays = {k: np.asarray(data[k]) for k in PRIOR_KEYS}
+    except (zipfile.BadZipFile, ValueError, OSError) as exc:
+        if isinstance(exc, ValidationError):
+            raise
+        raise ValidationError(f"prior {path}: not a readable .npz file ({exc})") from exc
+    for k, a in arrays.items():
+        if not np.issubdtype(a.dtype, np.floating):
+            raise ValidationError(f"prior {path}: '{k}' has dtype {a.dtype}; expected floating point")
+    pts = arrays["points"]
+    if pts.ndim != 4 or pts.shape[-1] != 3:
+        raise ValidationError(f"prior {path}: 'points' has shape {pts.shape}; expected (N, H, W, 3)")
+    n, h, w, _ = pts.shape
+    src = f"prior {path}"
+    cams = Cameras(torch.from_numpy(arrays["extrinsics"].astype(np.float32)),
+                   torch.from_numpy(arrays["intrinsics"].astype(np.float32)), w, h, source=src)
+    return Prior(torch.from_numpy(pts.astype(np.float32)), torch.from_numpy(arrays["conf"].astype(np.float32)), cams,
+                 source=src)
+
+
+def write_prior(prior: Prior, path: str | Path, compress: bool = True) -> None:
+    """Write a prior ``.npz`` (float32 points; the reader accepts any float dtype)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save = np.savez_compressed if compress else np.savez
+    save(path, points=prior.points.numpy().astype(np.float32), conf=prior.conf.numpy().astype(np.float32),
+         extrinsics=prior.cameras.extrinsics.numpy().astype(np.float32),
+         intrinsics=prior.cameras.intrinsics.numpy().astype(np.float32))

@@ -1,0 +1,100 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from ggpt.eval import accuracy_completeness, auc, depth_metrics, evaluate_points, pose_auc, relative_pose_errors
+from ggpt.geometry import axis_angle_to_matrix, apply_sim3
+from ggpt.geometry.align import Sim3
+from ggpt.types import Cameras, GroundTruth
+
+
+def test_auc_of_hand_built_errors():
+    # errors in metres; thresholds 1..5 cm
+    e = torch.tensor([0.005, 0.015, 0.025, 0.045, 0.2])
+    # recall@1..5cm = 1/5, 2/5, 3/5, 3/5, 4/5 -> mean = 13/25
+    assert auc(e, 5, unit=0.01) == pytest.approx(100 * 13 / 25)
+    # non-finite errors count as failures
+    assert auc(torch.tensor([0.0, float("nan")]), 1, unit=0.01) == pytest.approx(50.0)
+
+
+def test_depth_metrics_hand_computed():
+    gt = torch.tensor([1.0, 2.0, 4.0, 5.0])
+    pred = torch.tensor([1.005, 2.1, 4.0, 5.0])
+    valid = torch.tensor([True, True, True, False])
+    m = depth_metrics(pred, gt, valid)
+    assert m["depth_rel"] == pytest.approx(100 * (0.005 + 0.05 + 0) / 3, rel=1e-6)
+    assert m["depth_inlier_1.01"] == pytest.approx(200 / 3)
+    assert m["depth_inlier_1.03"] == pytest.approx(200 / 3)
+
+
+def cams(ext: torch.Tensor) -> Cameras:
+    K = torch.tensor([[100.0, 0, 50], [0, 100, 40], [0, 0, 1]]).repeat(len(ext), 1, 1)
+    return Cameras(ext, K, 100, 80)
+
+
+def ring(n: int) -> torch.Tensor:
+    E = torch.eye(4).repeat(n, 1, 1)
+    for i in range(n):
+        E[i, :3, :3] = axis_angle_to_matrix(torch.tensor([0.0, 0.3 * i, 0.0]))
+        E[i, :3, 3] = torch.tensor([0.5 * i, 0.1, 2.0])
+    return E
+
+
+def test_pose_auc_identical_cameras_is_100():
+    E = ring(5)
+    out = pose_auc(cams(E), cams(E.clone()))
+    assert out == {"pose_auc1": pytest.approx(100), "pose_auc5": pytest.approx(100), "pose_auc10": pytest.approx(100)}
+
+
+def test_pose_auc_is_invariant_to_similarity():
+    E = ring(4)
+    sim = Sim3(3.0, axis_angle_to_matrix(torch.tensor([0.2, 0.4, -0.3])), torch.tensor([1.0, 2.0, 3.0]))
+    out = pose_auc(cams(sim.transform_extrinsics(E)), cams(E))
+    assert out["pose_auc1"] == pytest.approx(100)
+
+
+def test_pose_auc_known_perturbation():
+    # rotate camera 2 of 3 by 3.5 degrees about its own optical axis: pairs (0,2) and (1,2) get a
+    # rotation error of 3.5 deg; their translation directions change too, so compute them by hand
+    E = ring(3)
+    P = E.clone()
+    Rz = axis_angle_to_matrix(torch.tensor([0.0, 0.0, math.radians(3.5)]))
+    P[2, :3, :3] = Rz @ E[2, :3, :3]
+    P[2, :3, 3] = Rz @ E[2, :3, 3]  # a rotation of the camera frame: centre unchanged
+    r, t = relative_pose_errors(P, E)
+    assert torch.allclose(r, torch.tensor([0.0, 3.5, 3.5], dtype=r.dtype), atol=1e-3)
+    # relative translation t_ij = t_j - R_ij t_i is rotated by Rz for pairs ending in view 2
+    err = torch.maximum(r, t)
+    expected5 = 100 * np.mean([(err < k).float().mean().item() for k in range(1, 6)])
+    # by hand: pair (0,1) has error 0 (< every threshold); pairs (0,2), (1,2) have max(3.5, t) errors
+    assert float(t[0]) == pytest.approx(0.0, abs=1e-3)
+    assert float(t[1]) <= 3.5 + 1e-3 and float(t[2]) <= 3.5 + 1e-3
+    assert pose_auc(cams(P), cams(E))["pose_auc5"] == pytest.approx(expected5)
+    # errors 0, 3.5, 3.5 -> recall@1..5 = 1/3, 1/3, 1/3, 1, 1 -> 60 %
+    assert expected5 == pytest.approx(100 * (1 / 3 * 3 + 2) / 5)
+    assert pose_auc(cams(P), cams(E))["pose_auc1"] == pytest.approx(100 / 3)
+
+
+def test_accuracy_completeness():
+    gt = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]])
+    pred = np.array([[0.005, 0, 0], [1.02, 0, 0], [10, 0, 0]])
+    acc, comp = accuracy_completeness(pred, gt, 0.01)
+    assert acc == pytest.approx(100 / 3)
+    assert comp == pytest.approx(25.0)
+
+
+def test_evaluate_points_of_similarity_transformed_truth_is_perfect():
+    E = ring(3)
+    c = cams(E)
+    depths = torch.rand(3, 80, 100) + 2
+    depths[:, :5] = 0  # invalid rows are ignored
+    gt = GroundTruth(depths, c)
+    sim = Sim3(0.4, axis_angle_to_matrix(torch.tensor([0.1, 0.2, 0.3])), torch.tensor([0.5, 0.0, -1.0]))
+    pts = apply_sim3(sim, gt.points())
+    pred_cams = cams(sim.transform_extrinsics(E))
+    m = evaluate_points(pts, gt, pred_cams)
+    assert m["auc5"] == pytest.approx(100) and m["auc10"] == pytest.approx(100)
+    assert m["depth_rel"] < 1e-3 and m["depth_inlier_1.01"] == pytest.approx(100)
+    assert m["pose_auc1"] == pytest.approx(100)
