@@ -61,6 +61,13 @@ def _load_array(path: Path, expected: str) -> np.ndarray:
 
 def _read_ground_truth(root: Path, paths: list[Path], views) -> GroundTruth:
     n, h, w = len(views), views.height, views.width
+    depth_dir = root / "depths"
+    if depth_dir.is_dir():
+        stems = {p.stem for p in paths}
+        orphans = sorted(f.name for f in depth_dir.glob("*.npy") if f.stem not in stems)
+        if orphans:
+            raise ValidationError(f"{depth_dir}: depth {orphans[0]} has no image in {root / 'images'} "
+                                  f"(expected one image per depth map, same stem; {len(orphans)} unmatched)")
     ext = _load_array(root / "extrinsics.npy", "(N, 4, 4) world-to-camera matrices")
     if ext.ndim == 3 and ext.shape[1:] == (3, 4):
         ext = np.concatenate([ext, np.tile([[[0, 0, 0, 1.0]]], (ext.shape[0], 1, 1))], axis=1)
@@ -81,7 +88,6 @@ def _read_ground_truth(root: Path, paths: list[Path], views) -> GroundTruth:
     sy = torch.tensor([h / s[1] for s in sizes])
     K_work = torch.stack([scale_intrinsics(K_t[i], float(sx[i]), float(sy[i])) for i in range(n)])
     cams = Cameras(torch.from_numpy(ext.astype(np.float32)), K_work, w, h, source=str(root))
-    depth_dir = root / "depths"
     depths = torch.zeros(n, h, w)
     if depth_dir.is_dir():
         for i, p in enumerate(paths):
