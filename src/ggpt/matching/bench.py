@@ -1,0 +1,84 @@
+"""``ggpt bench matching``: precision and coverage of the dense matches against exact ground truth.
+
+Metrics (over all ordered pairs i != k of a scene):
+
+- ``match_precision_2px``: of the M_DLT matches (C > ε_DLT and cycle error < ε) at pixels with GT
+  depth, the share (%) whose warp lies within 2 px of the GT correspondence. A match at a pixel that
+  is not co-visible in view k (occluded, or projecting outside it) counts as wrong.
+- ``match_coverage``: of the co-visible pixels (GT depth, in front of k, inside k, not occluded),
+  the share (%) that carry an M_DLT match.
+- ``time_matching_s``: wall time of ``match_views``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+from ggpt.geometry.camera import pixel_grid, project, unproject
+from ggpt.types import GroundTruth, Matches
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class MatchThresholds:
+    cycle_px: float = 4.0  # ε
+    conf_dlt: float = 0.1  # ε_DLT
+    correct_px: float = 2.0
+    occlusion_rel: float = 0.02  # relative depth agreement for co-visibility
+
+
+def gt_warp(gt: GroundTruth, occlusion_rel: float = 0.02) -> tuple[Tensor, Tensor]:
+    """Ground-truth correspondences of all ordered pairs by reprojecting GT depth.
+
+    Args:
+        gt: depths (N, H, W) and metric cameras.
+        occlusion_rel: a reprojected point is visible in view k when its depth there agrees with
+            view k's GT depth (nearest pixel) to this relative tolerance.
+    Returns:
+        warp (N, N, H, W, 2) in pixels of view k, and covisible (N, N, H, W) bool (False on the diagonal).
+    """
+    n, h, w = gt.depths.shape
+    E, K = gt.cameras.extrinsics, gt.cameras.intrinsics
+    grid = pixel_grid(h, w).reshape(1, -1, 2)
+    warp = torch.empty(n, n, h, w, 2)
+    covisible = torch.zeros(n, n, h, w, dtype=torch.bool)
+    for i in range(n):
+        world = unproject(grid, gt.depths[i].reshape(1, -1), E[i:i + 1], K[i:i + 1]).expand(n, -1, -1)
+        pix, z = project(world, E, K)
+        x, y = pix[..., 0], pix[..., 1]
+        inside = (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1) & (z > 0)
+        xi = x.round().clamp(0, w - 1).long()
+        yi = y.round().clamp(0, h - 1).long()
+        dk = gt.depths[torch.arange(n)[:, None], yi, xi]
+        agree = (dk > 0) & ((z - dk).abs() <= occlusion_rel * dk)
+        warp[i] = pix.reshape(n, h, w, 2)
+        covisible[i] = (inside & agree & gt.valid[i].reshape(1, -1)).reshape(n, h, w)
+        covisible[i, i] = False
+    return warp, covisible
+
+
+def match_scores(matches: Matches, gt: GroundTruth, thresholds: MatchThresholds | None = None) -> dict[str, float]:
+    """``match_precision_2px`` and ``match_coverage`` (both in %) of ``matches`` against ``gt``."""
+    t = thresholds or MatchThresholds()
+    warp_gt, covisible = gt_warp(gt, t.occlusion_rel)
+    n = len(matches)
+    off_diag = ~torch.eye(n, dtype=torch.bool)[:, :, None, None]
+    m_dlt = (matches.certainty > t.conf_dlt) & (matches.cycle_error < t.cycle_px) & off_diag
+    has_gt = gt.valid[:, None].expand_as(m_dlt)
+    err = (matches.warp - warp_gt).norm(dim=-1)
+    correct = covisible & (err < t.correct_px)
+    scored = m_dlt & has_gt
+    return {
+        "match_precision_2px": 100.0 * float((scored & correct).sum()) / max(int(scored.sum()), 1),
+        "match_coverage": 100.0 * float((m_dlt & covisible).sum()) / max(int(covisible.sum()), 1),
+        "median_error_px": float(err[scored & covisible].median()) if bool((scored & covisible).any()) else float("nan"),
+        "matches": int(m_dlt.sum()),
+    }

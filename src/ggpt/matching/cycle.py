@@ -1,0 +1,48 @@
+"""Bilinear lookup in warp fields and the cycle-consistency error of eq. (3)."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from ggpt.geometry.camera import pixel_grid
+
+
+def sample_bilinear(field: Tensor, pixels: Tensor) -> tuple[Tensor, Tensor]:
+    """Bilinearly look up per-pixel fields at continuous pixel positions.
+
+    Args:
+        field: (B, H, W, C) values on the pixel grid (pixel centres at integer (x, y)).
+        pixels: (B, h, w, 2) positions (x, y) in the pixels of ``field``.
+    Returns:
+        values (B, h, w, C), and inside (B, h, w) bool: the position lies in
+        [0, W - 1] x [0, H - 1], where all four neighbours exist.
+    """
+    _, h, w, _ = field.shape
+    x, y = pixels[..., 0], pixels[..., 1]
+    inside = (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)
+    grid = torch.stack([2 * x / max(w - 1, 1) - 1, 2 * y / max(h - 1, 1) - 1], dim=-1)
+    grid = torch.nan_to_num(grid, nan=-2.0, posinf=-2.0, neginf=-2.0)
+    out = F.grid_sample(field.permute(0, 3, 1, 2), grid, mode="bilinear", padding_mode="border", align_corners=True)
+    return out.permute(0, 2, 3, 1), inside
+
+
+def cycle_error(warp: Tensor) -> Tensor:
+    """Cycle error E[i, k, u] = |T[k, i, T[i, k, u]] - u| for all ordered pairs at once.
+
+    Args:
+        warp: (N, N, H, W, 2) T[i, k, v, u] = pixel (x, y) in view k of pixel (u, v) of view i.
+    Returns:
+        (N, N, H, W) error in pixels; inf where T[i, k, u] falls outside view k or is not
+        finite, and on the diagonal (a view is not matched to itself).
+    """
+    n, _, h, w, _ = warp.shape
+    grid = pixel_grid(h, w, device=warp.device, dtype=warp.dtype)
+    err = torch.empty(n, n, h, w, dtype=warp.dtype, device=warp.device)
+    for i in range(n):  # one source view at a time keeps memory at O(N H W)
+        returned, inside = sample_bilinear(warp[:, i], warp[i])  # T[k, i] looked up at T[i, k, u]
+        e = (returned - grid).norm(dim=-1)
+        err[i] = torch.where(inside & torch.isfinite(e), e, torch.full_like(e, float("inf")))
+    err[torch.arange(n), torch.arange(n)] = float("inf")
+    return err

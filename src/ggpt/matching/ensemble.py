@@ -1,0 +1,23 @@
+"""Ensemble of two matchers by the per-pixel smaller cycle error (supplementary C.1)."""
+
+from __future__ import annotations
+
+import torch
+
+from ggpt.types import Matches
+
+
+def ensemble(first: Matches, second: Matches) -> Matches:
+    """Per pixel, keep the correspondence whose cycle error is smaller (eq. 10-11 of the supplementary).
+
+    Ties (both infinite, for example) keep ``first``. The returned cycle error is the chosen one,
+    min(E1, E2), so the mask M of eq. (3) is the union of the two matchers' consistent matches.
+    """
+    if first.warp.shape != second.warp.shape:
+        raise ValueError(f"ensemble: warps differ in shape, {tuple(first.warp.shape)} vs {tuple(second.warp.shape)}")
+    take2 = second.cycle_error < first.cycle_error
+    return Matches(
+        warp=torch.where(take2[..., None], second.warp, first.warp),
+        certainty=torch.where(take2, second.certainty, first.certainty),
+        cycle_error=torch.where(take2, second.cycle_error, first.cycle_error),
+    )

@@ -1,0 +1,40 @@
+import torch
+
+from ggpt.geometry.camera import pixel_grid
+from ggpt.matching.bench import gt_warp, match_scores
+from ggpt.matching.cycle import cycle_error
+from ggpt.types import Matches
+
+
+def test_gt_warp_of_a_plane(plane):
+    views, _, gt, shift = plane()
+    warp, covisible = gt_warp(gt)
+    grid = pixel_grid(views.height, views.width)
+    assert torch.allclose(warp[0, 2], grid + torch.tensor([shift[0, 2], 0.0]), atol=1e-3)
+    x = grid[..., 0] + shift[0, 2]
+    assert torch.equal(covisible[0, 2], (x >= 0) & (x <= views.width - 1))
+    assert not covisible[1, 1].any()
+
+
+def test_gt_warp_occlusion(plane):
+    views, _, gt, _ = plane()
+    gt.depths[1, :, :40] = 0.5  # something in front of the plane in view 1's left part
+    _, covisible = gt_warp(gt)
+    # pixel u of view 0 lands at u - 12 in view 1: hidden where u - 12 < 40 (and not itself raised)
+    assert not covisible[0, 1, :, 12:51].any()
+    assert covisible[0, 1, :, 53:].all()
+
+
+def test_scores_of_the_exact_warp_and_of_a_half_wrong_one(plane):
+    _, _, gt, _ = plane()
+    warp, covisible = gt_warp(gt)
+    n, h, w = gt.depths.shape
+    exact = Matches(warp, torch.ones(n, n, h, w), cycle_error(warp))
+    s = match_scores(exact, gt)
+    assert abs(s["match_precision_2px"] - 100.0) < 1e-6 and abs(s["match_coverage"] - 100.0) < 1e-6
+    half = warp.clone()
+    half[..., : h // 2, :, 0] += 3.0  # top half 3 px wrong: not within 2 px (cycle error still < 4)
+    s = match_scores(Matches(half, torch.ones(n, n, h, w), exact.cycle_error), gt)
+    assert abs(s["match_precision_2px"] - 50.0) < 1.0
+    low = Matches(warp, torch.full((n, n, h, w), 0.05), exact.cycle_error)  # below ε_DLT
+    assert match_scores(low, gt)["match_coverage"] == 0.0

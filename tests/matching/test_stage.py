@@ -1,0 +1,41 @@
+import torch
+
+from ggpt.geometry.camera import pixel_grid
+from ggpt.matching import MatchConfig, match_views
+
+
+def test_match_views_on_a_plane_recovers_true_shifts_despite_the_prior(plane):
+    views, prior, _, shift = plane(prior_offset=0.08)  # prior 8 px off
+    m = match_views(views, prior, MatchConfig())
+    n, h, w = len(views), views.height, views.width
+    assert m.warp.shape == (n, n, h, w, 2) and m.certainty.shape == (n, n, h, w)
+    assert (m.certainty[torch.arange(n), torch.arange(n)] == 0).all()
+    assert torch.isinf(m.cycle_error[torch.arange(n), torch.arange(n)]).all()
+    grid = pixel_grid(h, w)
+    for i in range(n):
+        for k in range(n):
+            if i == k:
+                continue
+            truth = grid + torch.stack([shift[i, k], torch.tensor(0.0)])
+            good = (m.certainty[i, k] > 0.1) & (m.cycle_error[i, k] < 4)
+            assert good.float().mean() > 0.5
+            err = (m.warp[i, k] - truth).norm(dim=-1)[good]
+            assert err.max() < 1.0 and err.median() < 0.1
+
+
+def test_pairs_without_overlap_are_skipped(plane):
+    views, prior, _, _ = plane()
+    prior.cameras.extrinsics[2, :3, :3] = torch.diag(torch.tensor([-1.0, 1.0, -1.0]))  # sees nothing of 0, 1
+    m = match_views(views, prior, MatchConfig())
+    for i, k in [(0, 2), (1, 2)]:
+        assert (m.certainty[i, k] == 0).all() and torch.isinf(m.cycle_error[i, k]).all()
+        assert (m.warp[i, k] == -1).all()
+    assert (m.certainty[0, 1] > 0.1).any()
+
+
+def test_ensemble_of_two_matchers_is_no_worse(plane):
+    views, prior, _, _ = plane()
+    single = match_views(views, prior, MatchConfig())
+    both = match_views(views, prior, MatchConfig(second="default"))
+    assert torch.equal(both.cycle_error, single.cycle_error)  # the same matcher twice: ties keep the first
+    assert torch.equal(both.warp, single.warp)
