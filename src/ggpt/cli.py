@@ -15,7 +15,7 @@ COMMAND_MODULES = [
     "ggpt.commands.demo",
     "ggpt.eval.cli",
 ]
-BENCH_MODULES: list[str] = []
+BENCH_MODULES: list[str] = ["ggpt.matching.bench"]
 
 
 def build_parser() -> argparse.ArgumentParser:

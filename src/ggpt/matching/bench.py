@@ -82,3 +82,73 @@ def match_scores(matches: Matches, gt: GroundTruth, thresholds: MatchThresholds 
         "median_error_px": float(err[scored & covisible].median()) if bool((scored & covisible).any()) else float("nan"),
         "matches": int(m_dlt.sum()),
     }
+
+
+def bench_scene(scene, config=None, thresholds: MatchThresholds | None = None) -> dict[str, float]:
+    """Match one scene (``ggpt.types.Scene`` with ground truth) and score it."""
+    from ggpt.matching.stage import MatchConfig, match_views
+
+    if scene.gt is None:
+        raise FileNotFoundError(f"scene {scene.root}: no ground truth (extrinsics.npy, intrinsics.npy, depths/)")
+    start = time.perf_counter()
+    matches = match_views(scene.views, scene.prior, config or MatchConfig())
+    elapsed = time.perf_counter() - start
+    scores = match_scores(matches, scene.gt, thresholds)
+    return {"views": len(scene.views), **scores, "time_matching_s": elapsed}
+
+
+def scene_dirs(root: str | Path) -> list[Path]:
+    """``root`` itself when it is a scene folder (has ``images/``), else its scene sub-folders, sorted."""
+    root = Path(root)
+    if (root / "images").is_dir():
+        return [root]
+    found = sorted(p for p in root.iterdir() if (p / "images").is_dir()) if root.is_dir() else []
+    if not found:
+        raise FileNotFoundError(f"{root}: no scene folders (a folder with images/) found")
+    return found
+
+
+COLUMNS = [("views", "views", "{:d}"), ("match_precision_2px", "precision@2px %", "{:.1f}"),
+           ("match_coverage", "coverage %", "{:.1f}"), ("median_error_px", "median err px", "{:.2f}"),
+           ("time_matching_s", "time s", "{:.1f}")]
+
+
+def markdown_table(rows: dict[str, dict[str, float]]) -> str:
+    """One line per scene plus the mean, in the order of ``COLUMNS``."""
+    head = "| scene | " + " | ".join(c[1] for c in COLUMNS) + " |"
+    lines = [head, "|" + " --- |" * (len(COLUMNS) + 1)]
+    for name, r in rows.items():
+        lines.append(f"| {name} | " + " | ".join(fmt.format(r[key]) for key, _, fmt in COLUMNS) + " |")
+    if len(rows) > 1:
+        mean = {key: sum(r[key] for r in rows.values()) / len(rows) for key, _, _ in COLUMNS}
+        lines.append("| **mean** | " + " | ".join(("{:.1f}" if key == "views" else fmt).format(mean[key])
+                                                 for key, _, fmt in COLUMNS) + " |")
+    return "\n".join(lines)
+
+
+def run_bench(args) -> int:
+    from ggpt.io.scene import read_scene
+    from ggpt.matching.stage import MatchConfig
+
+    config = MatchConfig(matcher=args.matcher, second=args.second, device=args.device)
+    rows = {}
+    for path in scene_dirs(args.data):
+        rows[path.name] = bench_scene(read_scene(path), config)
+        log.info("matching %s: %s", path.name, rows[path.name])
+    print(markdown_table(rows))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps({"bench": "matching", "matcher": args.matcher, "second": args.second,
+                                               "scenes": rows}, indent=2))
+    return 0
+
+
+def register_bench(sub) -> None:
+    """``ggpt bench matching --data DIR [--json FILE]``."""
+    p = sub.add_parser("matching", help="dense-matching precision@2px, coverage and time on scenes with ground truth")
+    p.add_argument("--data", required=True, help="a scene folder, or a folder of scene folders")
+    p.add_argument("--json", help="write the results here")
+    p.add_argument("--matcher", default="default", help="matcher name (default, roma, romav2, ufm)")
+    p.add_argument("--second", default=None, help="a second matcher to ensemble with (cycle-error selection)")
+    p.add_argument("--device", default="cpu")
+    p.set_defaults(func=run_bench)
