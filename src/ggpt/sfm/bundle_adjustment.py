@@ -1,0 +1,188 @@
+"""Sparse bundle adjustment through pycolmap (Ceres), initialised from the prior (paper Sec. 3.1, Eq. 5).
+
+Cameras and anchor points are refined jointly under a Cauchy loss on the pixel reprojection
+error; only the cameras go on to the next stage. The gauge is fixed by two cameras of the prior
+(COLMAP's TWO_CAMS_FROM_WORLD: one pose fully, one translation coordinate of a second), so the
+result stays in the prior's frame, next to the cameras of views left out of BA.
+
+pycolmap 3.12 and 4.x differ in three places, handled by the shims below: the Ceres options
+(loss, solver) moved from ``BundleAdjustmentOptions`` to ``BundleAdjustmentOptions.ceres``, and
+``BundleAdjuster.solve()`` returns a ``BundleAdjustmentSummary`` wrapping the Ceres summary.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from ggpt.sfm.tracks import Tracks
+from ggpt.types import Cameras
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class BAConfig:
+    """Bundle-adjustment options; defaults follow the paper and DESIGN section 4."""
+
+    camera_model: str = "SIMPLE_PINHOLE"  # or "PINHOLE"
+    shared_camera: bool = True  # one intrinsics for all views (False: one camera per view)
+    refine_focal: bool = True
+    refine_principal_point: bool = False
+    loss_scale_px: float = 1.0  # Cauchy scale in pixels of reprojection error (L_r); see report
+    function_tolerance: float = 1e-6  # 16 s -> 3 s on 8 views x 2048 anchors, same final cost
+    max_iterations: int = 100
+    min_tracks: int = 32  # fewer tracks than this: BA is not attempted
+    num_threads: int = -1
+
+
+@dataclass
+class BAResult:
+    """What BA returns: the cameras to use and how the solve went."""
+
+    cameras: Cameras
+    converged: bool
+    initial_cost: float = float("nan")
+    final_cost: float = float("nan")
+    iterations: int = 0
+    num_tracks: int = 0
+    num_observations: int = 0
+    message: str = ""
+    info: dict = field(default_factory=dict)
+
+
+def _ceres(options):
+    """The Ceres part of BundleAdjustmentOptions (``.ceres`` in pycolmap 4.x, the options themselves in 3.12)."""
+    return getattr(options, "ceres", options)
+
+
+def _ceres_summary(summary):
+    """The Ceres solver summary (wrapped as ``.ceres_summary`` in pycolmap 4.x, returned directly in 3.12)."""
+    return getattr(summary, "ceres_summary", summary)
+
+
+def ba_options(config: BAConfig):
+    """pycolmap.BundleAdjustmentOptions for ``config`` (either pycolmap API)."""
+    import pycolmap
+
+    opts = pycolmap.BundleAdjustmentOptions()
+    opts.refine_focal_length = config.refine_focal
+    opts.refine_principal_point = config.refine_principal_point
+    opts.refine_extra_params = False
+    opts.print_summary = False
+    ceres = _ceres(opts)
+    ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
+    ceres.loss_function_scale = config.loss_scale_px
+    ceres.solver_options.function_tolerance = config.function_tolerance
+    ceres.solver_options.max_num_iterations = config.max_iterations
+    ceres.solver_options.num_threads = config.num_threads
+    return opts
+
+
+def build_reconstruction(cameras: Cameras, views: list[int], points: Tensor, tracks: Tracks, config: BAConfig):
+    """A pycolmap Reconstruction of the given views, anchor points and track observations.
+
+    Image ids are view index + 1; camera ids are 1 (shared) or view index + 1. Pixels get the
+    COLMAP +0.5 shift here (``ggpt.io.colmap`` converts cameras the same way).
+
+    Args:
+        cameras: all N cameras (poses and intrinsics of the prior).
+        views: the views to include.
+        points: (M, 3) initial points of the tracks.
+        tracks: M tracks; observations in views not listed are ignored.
+    Returns:
+        the reconstruction and the ids of its 3D points, (M,) int64 (-1 for tracks left out).
+    """
+    import pycolmap
+
+    from ggpt.io.colmap import COLMAP_PIXEL_SHIFT, add_camera_and_image, colmap_camera
+
+    K = cameras.intrinsics.double().numpy()
+    ext = cameras.extrinsics.double().numpy()
+    include = torch.zeros(len(cameras), dtype=torch.bool)
+    include[views] = True
+    vis = (tracks.visible & include[None]).numpy()
+    n_obs = vis.sum(1)
+    use = n_obs >= 2
+    pix = tracks.pixels.double().numpy() + COLMAP_PIXEL_SHIFT
+    # keypoint index of every (track, view) observation inside its image
+    kp_idx = np.cumsum(vis, axis=0) - 1
+    rec = pycolmap.Reconstruction()
+    shared_K = K[views].mean(0)
+    for i in views:
+        cam_id = 1 if config.shared_camera else i + 1
+        Ki = shared_K if config.shared_camera else K[i]
+        cam = colmap_camera(Ki, cameras.width, cameras.height, camera_id=cam_id, model=config.camera_model)
+        add_camera_and_image(rec, cam, f"{i:06d}", i + 1, ext[i], pix[vis[:, i], i])
+    ids = np.full(len(vis), -1, dtype=np.int64)
+    xyz = points.double().numpy()
+    for j in np.nonzero(use)[0]:
+        obs = np.nonzero(vis[j])[0]
+        track = pycolmap.Track()
+        track.add_elements([pycolmap.TrackElement(int(k) + 1, int(kp_idx[j, k])) for k in obs])
+        ids[j] = rec.add_point3D(xyz[j], track)
+    return rec, ids
+
+
+def bundle_adjust(cameras: Cameras, points: Tensor, tracks: Tracks, views: list[int] | None = None,
+                  config: BAConfig = BAConfig()) -> BAResult:
+    """Refine poses (and the focal length) of ``views`` from the tracks; keep the prior on failure.
+
+    Args:
+        cameras: N prior cameras.
+        points: (M, 3) initial 3D points of the tracks (the prior's points at the anchors).
+        tracks: M tracks (pixels (M, N, 2), visible (M, N)).
+        views: views to adjust (default all); the others keep their cameras.
+    Returns:
+        BAResult; ``converged`` is False (and the cameras are the prior's) when there were too few
+        tracks, the final cost is not below the initial one, or the result is not finite.
+    """
+    import pycolmap
+
+    from ggpt.io.colmap import cam_from_world, intrinsics_from_colmap
+
+    views = list(range(len(cameras))) if views is None else sorted(views)
+    if len(views) < 2:
+        return BAResult(cameras, False, message=f"BA needs >= 2 views, got {len(views)}")
+    rec, ids = build_reconstruction(cameras, views, points, tracks, config)
+    num_tracks = int((ids >= 0).sum())
+    num_obs = int(rec.compute_num_observations())
+    if num_tracks < config.min_tracks:
+        return _failed(cameras, f"only {num_tracks} tracks seen in >= 2 views (need {config.min_tracks})",
+                       num_tracks, num_obs)
+    opts = ba_options(config)
+    ba_config = pycolmap.BundleAdjustmentConfig()
+    for i in views:
+        ba_config.add_image(i + 1)
+    ba_config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
+    adjuster = pycolmap.create_default_bundle_adjuster(opts, ba_config, rec)
+    summary = _ceres_summary(adjuster.solve())
+    init, final = float(summary.initial_cost), float(summary.final_cost)
+    iterations = int(summary.num_successful_steps + summary.num_unsuccessful_steps)
+    ext = cameras.extrinsics.clone()
+    K = cameras.intrinsics.clone()
+    for i in views:
+        image = rec.image(i + 1)
+        ext[i] = torch.from_numpy(cam_from_world(image)).float()
+        K[i] = torch.from_numpy(intrinsics_from_colmap(rec.camera(image.camera_id))).float()
+    finite = bool(torch.isfinite(ext).all() and torch.isfinite(K).all() and (K[:, 0, 0] > 0).all())
+    improved = np.isfinite(final) and (final < init or final == init == 0.0)
+    result = BAResult(cameras, False, init, final, iterations, num_tracks, num_obs, summary.message,
+                      {"termination": str(summary.termination_type)})
+    if not (finite and improved):
+        why = "non-finite cameras" if not finite else f"final cost {final:.4g} not below initial {init:.4g}"
+        return _failed(cameras, why, num_tracks, num_obs, result)
+    result.cameras = replace(cameras, extrinsics=ext, intrinsics=K)
+    result.converged = True
+    return result
+
+
+def _failed(cameras: Cameras, why: str, num_tracks: int, num_obs: int, result: BAResult | None = None) -> BAResult:
+    log.warning("bundle adjustment failed (%s); keeping the prior's cameras", why)
+    result = result or BAResult(cameras, False, num_tracks=num_tracks, num_observations=num_obs)
+    result.cameras, result.converged, result.message = cameras, False, why
+    return result

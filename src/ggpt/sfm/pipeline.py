@@ -1,0 +1,138 @@
+"""The SfM stage: masks -> anchors -> sparse BA -> batched DLT -> filters -> guidance maps."""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor
+
+from ggpt.sfm.anchors import AnchorConfig, saliency, select_anchors
+from ggpt.sfm.bundle_adjustment import BAConfig, bundle_adjust
+from ggpt.sfm.guidance import guidance_maps
+from ggpt.sfm.masks import MaskConfig, match_masks
+from ggpt.sfm.tracks import tracks_from_anchors, view_tracks
+from ggpt.sfm.triangulation import DLTConfig, filter_points, fundamental_matrices, triangulate_dlt
+from ggpt.types import Cameras, Matches, Prior, SfMResult, ValidationError, Views
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class SfMConfig:
+    """Everything the SfM stage can be told; defaults are the paper's."""
+
+    masks: MaskConfig = field(default_factory=MaskConfig)
+    anchors: AnchorConfig = field(default_factory=AnchorConfig)
+    ba: BAConfig = field(default_factory=BAConfig)
+    dlt: DLTConfig = field(default_factory=DLTConfig)
+    run_ba: bool = True  # False: triangulate with the prior's cameras
+    min_view_matches: int = 1  # a view with fewer M_DLT matches to all others (both ways) is left out
+
+
+def excluded_views(m_dlt: Tensor, min_matches: int = 1) -> list[int]:
+    """Views with fewer than ``min_matches`` trusted matches to any other view, in either direction.
+
+    Args:
+        m_dlt: (N, N, H, W) bool.
+    """
+    pair = m_dlt.sum((2, 3))  # (N, N) matches i -> k
+    per_view = pair.sum(1) + pair.sum(0) - 2 * pair.diagonal()
+    return [i for i in range(len(per_view)) if int(per_view[i]) < min_matches]
+
+
+def _check_inputs(views: Views, prior: Prior, matches: Matches) -> None:
+    n, h, w = len(views), views.height, views.width
+    shapes = {"views": (len(views), views.height, views.width), "prior": tuple(prior.points.shape[:3]),
+              "matches": (len(matches), *matches.warp.shape[2:4])}
+    if any(s != (n, h, w) for s in shapes.values()):
+        raise ValidationError("run_sfm: views, prior and matches disagree on (N, H, W): "
+                              + ", ".join(f"{k} {v}" for k, v in shapes.items()))
+
+
+def run_sfm(views: Views, prior: Prior, matches: Matches, config: SfMConfig = SfMConfig()) -> SfMResult:
+    """Refine the prior's cameras by sparse BA and triangulate every trusted match.
+
+    Args:
+        views: N images at working resolution (for saliency and point colours).
+        prior: the feed-forward prediction (cameras and points initialise BA).
+        matches: dense matches between all pairs at the same resolution.
+    Returns:
+        SfMResult with the BA cameras, X_s, its observations, guidance maps and timings
+        (``time_masks_s``, ``time_anchors_s``, ``time_ba_s``, ``time_dlt_s``, ``time_guidance_s``,
+        ``time_total_s``).
+    """
+    _check_inputs(views, prior, matches)
+    timings: dict[str, float] = {}
+    t_start = clock = time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        timings[f"time_{name}_s"] = now - clock
+        clock = now
+
+    m_ba, m_dlt = match_masks(matches, config.masks)
+    excluded = excluded_views(m_dlt, config.min_view_matches)
+    if excluded:
+        log.warning("views %s have no trusted matches to any other view; they keep the prior's cameras and "
+                    "are left out of BA and DLT", [views.names[i] for i in excluded])
+        for m in (m_ba, m_dlt):
+            m[excluded] = False
+            m[:, excluded] = False
+    included = [i for i in range(len(views)) if i not in excluded]
+    lap("masks")
+
+    cameras, converged = prior.cameras, False
+    if config.run_ba and len(included) >= 2:
+        eligible = m_ba.any(1)  # (N, H, W): the anchor view plus >= 1 other
+        anchor_view, anchor_pixel = select_anchors(saliency(views.gray(), config.anchors.saliency), eligible,
+                                                   config.anchors)
+        tracks = tracks_from_anchors(matches.warp, m_ba, anchor_view, anchor_pixel)
+        lap("anchors")
+        init = prior.points[anchor_view, anchor_pixel[:, 1], anchor_pixel[:, 0]]
+        ba = bundle_adjust(prior.cameras, init, tracks, included, config.ba)
+        cameras, converged = ba.cameras, ba.converged
+        log.info("BA: %d tracks, %d observations, cost %.4g -> %.4g in %d iterations (%s)", ba.num_tracks,
+                 ba.num_observations, ba.initial_cost, ba.final_cost, ba.iterations,
+                 "converged" if converged else f"failed: {ba.message}")
+    else:
+        timings["time_anchors_s"] = 0.0
+    lap("ba")
+
+    points, colors, obs_point, obs_view, obs_pixel = triangulate_views(views, matches.warp, m_dlt, included,
+                                                                       cameras, config.dlt)
+    lap("dlt")
+    guidance, mask = guidance_maps(points, obs_point, obs_view, cameras)
+    lap("guidance")
+    timings["time_total_s"] = time.perf_counter() - t_start
+    return SfMResult(cameras, points, colors, obs_point, obs_view, obs_pixel, guidance, mask,
+                     excluded_views=excluded, ba_converged=converged, timings=timings)
+
+
+def triangulate_views(views: Views, warp: Tensor, m_dlt: Tensor, included: list[int], cameras: Cameras,
+                      config: DLTConfig = DLTConfig()) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """Triangulate the tracks anchored at every M_DLT pixel of the included views and filter them.
+
+    Returns:
+        points (M, 3), colors (M, 3), obs_point (K,), obs_view (K,), obs_pixel (K, 2).
+    """
+    F = fundamental_matrices(cameras)
+    proj = cameras.proj
+    out: list[tuple[Tensor, ...]] = []
+    offset = 0
+    for i in included if len(included) >= 2 else []:  # one batch per anchor view bounds memory
+        tr = view_tracks(warp, m_dlt, i)
+        X = triangulate_dlt(tr.pixels, tr.visible, proj, chunk_size=config.chunk_size)
+        keep = filter_points(X, tr.pixels, tr.visible, tr.anchor_view, cameras, config, F)
+        tr, X = tr.subset(keep), X[keep]
+        j, k = torch.nonzero(tr.visible, as_tuple=True)
+        col = views.images[i, tr.anchor_pixel[:, 1], tr.anchor_pixel[:, 0]]
+        out.append((X, col, j + offset, k, tr.pixels[j, k]))
+        offset += len(X)
+    if not out:
+        z = torch.zeros(0, dtype=torch.long)
+        return torch.zeros(0, 3), torch.zeros(0, 3), z, z.clone(), torch.zeros(0, 2)
+    return tuple(torch.cat(parts) for parts in zip(*out))  # type: ignore[return-value]
