@@ -96,9 +96,13 @@ def exact_matches(points: Tensor, cameras: Cameras, noise_px: float = 0.0, seed:
 
 
 def box_room(n: int = 4, width: int = 64, height: int = 48, noise_px: float = 0.0, seed: int = 0,
-             spread: float = 0.6) -> BoxRoom:
-    """A box-room scene of ``n`` views at ``width`` x ``height`` with exact (or noisy) matches."""
-    cameras = box_cameras(n, width, height, spread=spread, seed=seed)
+             spread: float = 0.6, cameras: Cameras | None = None) -> BoxRoom:
+    """A box-room scene of ``n`` views at ``width`` x ``height`` with exact (or noisy) matches.
+
+    ``cameras`` replaces the random ones (then ``n``, ``width``, ``height`` and ``spread`` are ignored).
+    """
+    cameras = cameras or box_cameras(n, width, height, spread=spread, seed=seed)
+    n, width, height = len(cameras), cameras.width, cameras.height
     points = wall_points(cameras)
     views = Views(texture(points), [f"{i:06d}" for i in range(n)], [(width, height)] * n)
     return BoxRoom(cameras, points, views, exact_matches(points, cameras, noise_px, seed))

@@ -1,0 +1,223 @@
+"""Measurements of the SfM stage (``ggpt bench sfm``): BA accuracy and time, DLT vs pycolmap.
+
+Nothing here is asserted by a timed unit test; the commands print a markdown table and write JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from ggpt.types import Cameras
+
+log = logging.getLogger(__name__)
+
+
+def camera_errors(est: Cameras, gt: Cameras) -> dict[str, float]:
+    """Gauge-free camera errors of ``est`` against ``gt``.
+
+    Returns:
+        rel_rot_deg: largest rotation error of the relative rotations R_i R_jᵀ over all pairs;
+        centre: largest camera-centre error after a Umeyama similarity of the centres (gt units);
+        focal_rel: largest relative focal-length error.
+    """
+    from ggpt.geometry import apply_sim3, umeyama
+
+    Re, Rg = est.R.double(), gt.R.double()
+    rel_e = Re[:, None] @ Re[None].transpose(-1, -2)
+    rel_g = Rg[:, None] @ Rg[None].transpose(-1, -2)
+    d = rel_e @ rel_g.transpose(-1, -2)
+    # atan2 of sine and cosine: accurate for small angles, where arccos of the trace is not
+    sin = torch.stack([d[..., 2, 1] - d[..., 1, 2], d[..., 0, 2] - d[..., 2, 0], d[..., 1, 0] - d[..., 0, 1]], -1)
+    cos = d.diagonal(dim1=-2, dim2=-1).sum(-1) - 1
+    rot = float(torch.rad2deg(torch.atan2(sin.norm(dim=-1), cos)).max())
+    ce, cg = est.centers.double(), gt.centers.double()
+    centre = float((apply_sim3(umeyama(ce, cg), ce) - cg).norm(dim=1).max()) if len(est) >= 3 else float("nan")
+    focal = float((est.intrinsics[:, 0, 0].double() / gt.intrinsics[:, 0, 0].double() - 1).abs().max())
+    return {"rel_rot_deg": rot, "centre": centre, "focal_rel": focal}
+
+
+def synthetic_tracks(num_points: int = 20000, num_views: int = 8, noise_px: float = 0.5, width: int = 518,
+                     height: int = 388, seed: int = 0) -> tuple[Tensor, Tensor, Tensor, Cameras]:
+    """Tracks of random wall points of the box room, seen wherever they project into a view.
+
+    Returns:
+        points (M, 3) ground truth, pixels (M, N, 2) with Gaussian noise, visible (M, N), cameras.
+    """
+    from ggpt.sfm.synthetic import box_cameras, wall_points
+
+    cams = box_cameras(num_views, width, height, seed=seed)
+    g = torch.Generator().manual_seed(seed)
+    walls = wall_points(cams).reshape(-1, 3)
+    X = walls[torch.randint(0, len(walls), (num_points,), generator=g)]
+    Xh = torch.cat([X, torch.ones(num_points, 1)], 1).double()
+    p = torch.einsum("nij,mj->mni", cams.proj.double(), Xh)
+    uv = p[..., :2] / p[..., 2:]
+    visible = (p[..., 2] > 0) & (uv[..., 0] >= -0.5) & (uv[..., 0] <= width - 0.5) & (uv[..., 1] >= -0.5) \
+        & (uv[..., 1] <= height - 0.5)
+    uv = uv + noise_px * torch.randn(uv.shape, generator=g, dtype=torch.float64)
+    keep = visible.sum(1) >= 2
+    return X[keep], uv[keep].float(), visible[keep], cams
+
+
+def pycolmap_triangulate(pixels: Tensor, visible: Tensor, cameras: Cameras) -> Tensor:
+    """Per-point ``pycolmap.estimate_triangulation`` (LO-RANSAC + non-linear refinement), default options.
+
+    Returns:
+        (M, 3) points, NaN where it fails.
+    """
+    import pycolmap
+
+    from ggpt.io.colmap import COLMAP_PIXEL_SHIFT, colmap_camera, rigid3d
+
+    poses = [rigid3d(e) for e in cameras.extrinsics.double().numpy()]
+    cams = [colmap_camera(K, cameras.width, cameras.height, i + 1)
+            for i, K in enumerate(cameras.intrinsics.double().numpy())]
+    pix = pixels.double().numpy() + COLMAP_PIXEL_SHIFT
+    vis = visible.numpy()
+    options = pycolmap.EstimateTriangulationOptions()
+    out = np.full((len(pix), 3), np.nan)
+    for j in range(len(pix)):
+        idx = np.nonzero(vis[j])[0]
+        res = pycolmap.estimate_triangulation(pix[j, idx], [poses[k] for k in idx], [cams[k] for k in idx], options)
+        if res is not None:
+            out[j] = res["xyz"]
+    return torch.from_numpy(out)
+
+
+def compare_dlt_with_pycolmap(points: Tensor, pixels: Tensor, visible: Tensor, cameras: Cameras,
+                              colmap_points: int = 2000) -> dict[str, float]:
+    """Speed and accuracy of the batched DLT against per-point pycolmap triangulation.
+
+    The DLT runs on all tracks; pycolmap on the first ``colmap_points`` (its cost per point is
+    constant, so the per-point times compare). Errors are medians over the tracks both solved.
+
+    Args:
+        points: (M, 3) ground truth; pixels (M, N, 2); visible (M, N); cameras: the exact cameras.
+    Returns:
+        dlt_us_per_point, colmap_us_per_point, speedup, dlt_median_err, colmap_median_err,
+        error_ratio (DLT / pycolmap), num_points.
+    """
+    from ggpt.sfm.triangulation import triangulate_dlt
+
+    triangulate_dlt(pixels[:1000], visible[:1000], cameras.proj)  # warm-up
+    t0 = time.perf_counter()
+    dlt = triangulate_dlt(pixels, visible, cameras.proj)
+    t_dlt = (time.perf_counter() - t0) / len(pixels)
+    m = min(colmap_points, len(pixels))
+    t0 = time.perf_counter()
+    ref = pycolmap_triangulate(pixels[:m], visible[:m], cameras)
+    t_ref = (time.perf_counter() - t0) / m
+    both = torch.isfinite(ref).all(1) & torch.isfinite(dlt[:m]).all(1)
+    e_dlt = float((dlt[:m][both].double() - points[:m][both].double()).norm(dim=1).median())
+    e_ref = float((ref[both] - points[:m][both].double()).norm(dim=1).median())
+    return {"dlt_us_per_point": t_dlt * 1e6, "colmap_us_per_point": t_ref * 1e6, "speedup": t_ref / t_dlt,
+            "dlt_median_err": e_dlt, "colmap_median_err": e_ref, "error_ratio": e_dlt / e_ref,
+            "num_points": len(pixels), "num_compared": int(both.sum())}
+
+
+def bench_ba_synthetic(num_views: int = 8, width: int = 518, height: int = 388, noise_px: float = 0.5,
+                       rot_deg: float = 1.0, trans: float = 0.05, point_noise: float = 0.05,
+                       config=None) -> dict[str, float]:
+    """BA on the box room: exact matches plus noise, cameras perturbed by ``rot_deg`` / ``trans``.
+
+    Returns:
+        timings of the anchor and BA sub-stages, solver statistics and ``camera_errors`` before
+        and after BA.
+    """
+    from ggpt.sfm.anchors import saliency, select_anchors
+    from ggpt.sfm.bundle_adjustment import bundle_adjust
+    from ggpt.sfm.masks import match_masks
+    from ggpt.sfm.pipeline import SfMConfig
+    from ggpt.sfm.synthetic import box_room, perturb_cameras
+    from ggpt.sfm.tracks import tracks_from_anchors
+
+    config = config or SfMConfig()
+    room = box_room(num_views, width, height, noise_px=noise_px)
+    cams = perturb_cameras(room.cameras, rot_deg, trans)
+    prior = room.prior(cams, point_noise=point_noise)
+    t0 = time.perf_counter()
+    m_ba, _ = match_masks(room.matches, config.masks)
+    anchor_view, anchor_pixel = select_anchors(saliency(room.views.gray(), config.anchors.saliency), m_ba.any(1),
+                                               config.anchors)
+    tracks = tracks_from_anchors(room.matches.warp, m_ba, anchor_view, anchor_pixel)
+    t_anchor = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    ba = bundle_adjust(cams, prior.points[anchor_view, anchor_pixel[:, 1], anchor_pixel[:, 0]], tracks, None,
+                       config.ba)
+    t_ba = time.perf_counter() - t0
+    out = {"time_anchors_s": t_anchor, "time_ba_s": t_ba, "converged": float(ba.converged),
+           "iterations": ba.iterations, "num_tracks": ba.num_tracks, "num_observations": ba.num_observations,
+           "initial_cost": ba.initial_cost, "final_cost": ba.final_cost}
+    out.update({f"prior_{k}": v for k, v in camera_errors(cams, room.cameras).items()})
+    out.update({f"ba_{k}": v for k, v in camera_errors(ba.cameras, room.cameras).items()})
+    return out
+
+
+def markdown_table(rows: dict[str, dict[str, float]]) -> str:
+    """Rows of name -> {metric: value} as a markdown table."""
+    keys = sorted({k for r in rows.values() for k in r})
+    lines = ["| run | " + " | ".join(keys) + " |", "|---" * (len(keys) + 1) + "|"]
+    for name, r in rows.items():
+        lines.append(f"| {name} | " + " | ".join(f"{r[k]:.4g}" if k in r else "" for k in keys) + " |")
+    return "\n".join(lines)
+
+
+def run_bench(args) -> int:
+    """``ggpt bench sfm``: synthetic BA and DLT-vs-pycolmap measurements, and scenes under ``--data``."""
+    from ggpt.sfm.bundle_adjustment import BAConfig
+    from ggpt.sfm.pipeline import SfMConfig
+
+    rows: dict[str, dict[str, float]] = {}
+    torch.manual_seed(0)
+    cfg = SfMConfig(ba=BAConfig(loss_scale_px=args.loss_scale))
+    rows["ba_synthetic_8views"] = bench_ba_synthetic(config=cfg)
+    rows["dlt_vs_pycolmap"] = compare_dlt_with_pycolmap(*synthetic_tracks(args.dlt_points),
+                                                         colmap_points=args.colmap_points)
+    if args.data:
+        rows.update(bench_scenes(args.data, cfg))
+    print(markdown_table(rows))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(rows, indent=2))
+    return 0
+
+
+def bench_scenes(root: str | Path, config) -> dict[str, dict[str, float]]:
+    """run_sfm on every scene folder under ``root`` (prior.npz and ground truth required), with the matcher."""
+    from ggpt.io.scene import read_scene
+    from ggpt.matching import match_views
+    from ggpt.sfm.pipeline import run_sfm
+
+    rows = {}
+    for path in sorted(p for p in Path(root).iterdir() if (p / "images").is_dir()):
+        scene = read_scene(path)
+        if scene.prior is None or scene.gt is None:
+            log.warning("%s: no prior.npz or no ground truth; skipped", path)
+            continue
+        t0 = time.perf_counter()
+        matches = match_views(scene.views, scene.prior)
+        t_match = time.perf_counter() - t0
+        res = run_sfm(scene.views, scene.prior, matches, config)
+        row = {"time_match_s": t_match, **res.timings, "ba_converged": float(res.ba_converged),
+               "num_points": len(res.points), "guided_fraction": float(res.guidance_mask.float().mean())}
+        row.update({f"prior_{k}": v for k, v in camera_errors(scene.prior.cameras, scene.gt.cameras).items()})
+        row.update({f"ba_{k}": v for k, v in camera_errors(res.cameras, scene.gt.cameras).items()})
+        rows[path.name] = row
+    return rows
+
+
+def register_bench(sub) -> None:
+    p = sub.add_parser("sfm", help="SfM stage: BA accuracy/time, DLT vs pycolmap speed-up and error ratio")
+    p.add_argument("--data", help="folder of scene folders (images/, prior.npz, GT) to run the whole stage on")
+    p.add_argument("--json", help="write the measurements here")
+    p.add_argument("--dlt-points", type=int, default=20000, help="tracks for the DLT comparison")
+    p.add_argument("--colmap-points", type=int, default=2000, help="of which pycolmap triangulates this many")
+    p.add_argument("--loss-scale", type=float, default=1.0, help="Cauchy scale of BA in pixels")
+    p.set_defaults(func=run_bench)

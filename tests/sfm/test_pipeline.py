@@ -1,0 +1,88 @@
+import torch
+
+from ggpt.sfm.bench import camera_errors
+from ggpt.sfm.pipeline import SfMConfig, excluded_views, run_sfm
+from ggpt.sfm.synthetic import BOX_HI, BOX_LO, box_cameras, box_room, perturb_cameras
+from ggpt.types import Cameras
+
+
+def _observing_views(res):
+    views = [set() for _ in range(len(res.points))]
+    for p, v in zip(res.obs_point.tolist(), res.obs_view.tolist()):
+        views[p].add(v)
+    return views
+
+
+def test_exact_matches_and_cameras_give_exact_points_and_guidance():
+    room = box_room(4, 64, 48)
+    res = run_sfm(room.views, room.prior(), room.matches)
+    assert res.ba_converged and res.excluded_views == []
+    assert len(res.points) > 0.5 * 4 * 64 * 48 and torch.isfinite(res.points).all()
+    # X_s lies on the walls and reprojects exactly onto every observation
+    lo, hi = torch.tensor(BOX_LO), torch.tensor(BOX_HI)
+    to_wall = torch.minimum((res.points - lo).abs(), (res.points - hi).abs()).amin(1)
+    assert to_wall.max() < 1e-4
+    P = res.cameras.proj[res.obs_view]
+    p = (P @ torch.cat([res.points[res.obs_point], torch.ones(len(res.obs_point), 1)], 1)[..., None])[..., 0]
+    assert (p[:, :2] / p[:, 2:] - res.obs_pixel).norm(dim=1).max() < 1e-2
+    # a guided pixel holds the average of the points that project (rounded) onto it: within a pixel's footprint
+    err = (res.guidance[res.guidance_mask] - room.points[res.guidance_mask]).norm(dim=1)
+    assert err.median() < 0.02 and res.guidance_mask.float().mean() > 0.5
+    assert all(len(v) >= 2 for v in _observing_views(res))
+    assert set(res.timings) >= {"time_masks_s", "time_anchors_s", "time_ba_s", "time_dlt_s", "time_guidance_s",
+                                "time_total_s"}
+    assert res.colors.shape == res.points.shape and res.obs_pixel.shape == (len(res.obs_point), 2)
+
+
+def test_pipeline_refines_perturbed_cameras():
+    room = box_room(4, 96, 72, noise_px=0.2)
+    prior_cams = perturb_cameras(room.cameras, 1.0, 0.05)
+    res = run_sfm(room.views, room.prior(prior_cams, point_noise=0.05), room.matches)
+    assert res.ba_converged
+    before, after = camera_errors(prior_cams, room.cameras), camera_errors(res.cameras, room.cameras)
+    assert after["rel_rot_deg"] < 0.1 * before["rel_rot_deg"]
+    assert after["centre"] < 0.2 * before["centre"]
+
+
+def test_a_view_without_matches_is_reported_and_left_out(caplog):
+    room = box_room(4, 64, 48)
+    room.matches.certainty[3] = 0.0
+    room.matches.certainty[:, 3] = 0.0
+    prior_cams = perturb_cameras(room.cameras, 1.0, 0.05)
+    res = run_sfm(room.views, room.prior(prior_cams), room.matches)
+    assert res.excluded_views == [3] and "000003" in caplog.text
+    assert torch.equal(res.cameras.extrinsics[3], prior_cams.extrinsics[3])
+    assert res.ba_converged and not torch.equal(res.cameras.extrinsics[1], prior_cams.extrinsics[1])
+    assert len(res.points) > 0 and torch.isfinite(res.points).all() and torch.isfinite(res.guidance).all()
+    assert not (res.obs_view == 3).any() and not res.guidance_mask[3].any()
+
+
+def test_two_identical_views_give_no_points_from_that_pair_and_no_nan():
+    cams = box_cameras(3, 64, 48, seed=1)
+    ext = cams.extrinsics.clone()
+    ext[1] = ext[0]
+    room = box_room(cameras=Cameras(ext, cams.intrinsics, 64, 48))
+    res = run_sfm(room.views, room.prior(), room.matches)
+    assert torch.isfinite(res.points).all() and torch.isfinite(res.guidance).all()
+    assert torch.isfinite(res.cameras.extrinsics).all()
+    views = _observing_views(res)
+    assert len(views) > 0 and all(not v <= {0, 1} for v in views)  # every point is seen by view 2 too
+
+    only_pair = box_room(cameras=Cameras(ext[:2], cams.intrinsics[:2], 64, 48))
+    res = run_sfm(only_pair.views, only_pair.prior(), only_pair.matches)
+    assert len(res.points) == 0 and not res.guidance_mask.any()
+    assert torch.isfinite(res.cameras.extrinsics).all()
+
+
+def test_excluded_views_counts_both_directions():
+    m = torch.zeros(3, 3, 2, 2, dtype=torch.bool)
+    m[0, 1, 0, 0] = True  # 0 -> 1 only: 0 and 1 are matched, 2 is not
+    assert excluded_views(m) == [2]
+    assert excluded_views(m, min_matches=2) == [0, 1, 2]
+
+
+def test_without_ba_the_prior_cameras_are_used():
+    room = box_room(3, 64, 48)
+    prior = room.prior(perturb_cameras(room.cameras))
+    res = run_sfm(room.views, prior, room.matches, SfMConfig(run_ba=False))
+    assert res.cameras is prior.cameras and not res.ba_converged
