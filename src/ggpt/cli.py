@@ -14,8 +14,9 @@ import sys
 COMMAND_MODULES = [
     "ggpt.commands.demo",
     "ggpt.eval.cli",
+    "ggpt.sfm.cli",
 ]
-BENCH_MODULES: list[str] = ["ggpt.matching.bench"]
+BENCH_MODULES: list[str] = ["ggpt.matching.bench", "ggpt.sfm.bench"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -13,6 +13,7 @@ pycolmap 3.12 and 4.x differ in three places, handled by the shims below: the Ce
 from __future__ import annotations
 
 import logging
+import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -148,7 +149,9 @@ def bundle_adjust(cameras: Cameras, points: Tensor, tracks: Tracks, views: list[
     views = list(range(len(cameras))) if views is None else sorted(views)
     if len(views) < 2:
         return BAResult(cameras, False, message=f"BA needs >= 2 views, got {len(views)}")
+    t0 = time.perf_counter()
     rec, ids = build_reconstruction(cameras, views, points, tracks, config)
+    t_build = time.perf_counter() - t0
     num_tracks = int((ids >= 0).sum())
     num_obs = int(rec.compute_num_observations())
     if num_tracks < config.min_tracks:
@@ -160,7 +163,9 @@ def bundle_adjust(cameras: Cameras, points: Tensor, tracks: Tracks, views: list[
         ba_config.add_image(i + 1)
     ba_config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
     adjuster = pycolmap.create_default_bundle_adjuster(opts, ba_config, rec)
+    t0 = time.perf_counter()
     summary = _ceres_summary(adjuster.solve())
+    t_solve = time.perf_counter() - t0
     init, final = float(summary.initial_cost), float(summary.final_cost)
     iterations = int(summary.num_successful_steps + summary.num_unsuccessful_steps)
     ext = cameras.extrinsics.clone()
@@ -172,7 +177,8 @@ def bundle_adjust(cameras: Cameras, points: Tensor, tracks: Tracks, views: list[
     finite = bool(torch.isfinite(ext).all() and torch.isfinite(K).all() and (K[:, 0, 0] > 0).all())
     improved = np.isfinite(final) and (final < init or final == init == 0.0)
     result = BAResult(cameras, False, init, final, iterations, num_tracks, num_obs, summary.message,
-                      {"termination": str(summary.termination_type)})
+                      {"termination": str(summary.termination_type), "time_build_s": t_build,
+                       "time_solve_s": t_solve})
     if not (finite and improved):
         why = "non-finite cameras" if not finite else f"final cost {final:.4g} not below initial {init:.4g}"
         return _failed(cameras, why, num_tracks, num_obs, result)

@@ -1,0 +1,96 @@
+"""``ggpt sfm SCENE --out DIR``: dense matching, sparse BA and batched DLT on one scene folder.
+
+Writes ``sfm_points.ply`` (X_s with colours), ``sparse/`` (a COLMAP model at the original image
+size), ``guidance.npz`` (X_s, its observations, the guidance maps and the BA cameras) and
+``sfm.json`` (timings, BA status, counts).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ggpt.types import SfMResult, ValidationError
+
+log = logging.getLogger(__name__)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sfm", help="sparse BA + batched DLT: refined cameras and the sparse cloud X_s of a scene")
+    p.add_argument("scene", type=Path, help="scene folder with images/ and prior.npz")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--width", type=int, default=518, help="working width (the prior's; default 518)")
+    p.add_argument("--matcher", default="default", help="matcher name (default, roma, romav2, ufm)")
+    p.add_argument("--second", default=None, help="a second matcher to ensemble with")
+    p.add_argument("--anchors", type=int, default=2048, help="BA anchors per view (n_BA)")
+    p.add_argument("--saliency", default="harris", help="anchor saliency backend (harris, shi_tomasi, superpoint)")
+    p.add_argument("--camera-model", default="SIMPLE_PINHOLE", choices=["SIMPLE_PINHOLE", "PINHOLE"])
+    p.add_argument("--per-view-cameras", action="store_true", help="one intrinsics per view instead of shared")
+    p.add_argument("--no-ba", action="store_true", help="triangulate with the prior's cameras")
+    p.add_argument("--colmap-max-points", type=int, default=200000,
+                   help="points written to the COLMAP model (a seeded random subset; the PLY has all)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ggpt.io.scene import read_scene
+    from ggpt.matching import MatchConfig, match_views
+    from ggpt.sfm.anchors import AnchorConfig
+    from ggpt.sfm.bundle_adjustment import BAConfig
+    from ggpt.sfm.pipeline import SfMConfig, run_sfm
+
+    scene = read_scene(args.scene, target_width=args.width)
+    if scene.prior is None:
+        raise ValidationError(f"scene {args.scene}: no prior.npz; run a prior first (SfM starts from its cameras)")
+    t0 = time.perf_counter()
+    matches = match_views(scene.views, scene.prior, MatchConfig(matcher=args.matcher, second=args.second))
+    t_match = time.perf_counter() - t0
+    config = SfMConfig(anchors=AnchorConfig(per_view=args.anchors, saliency=args.saliency),
+                       ba=BAConfig(camera_model=args.camera_model, shared_camera=not args.per_view_cameras),
+                       run_ba=not args.no_ba)
+    res = run_sfm(scene.views, scene.prior, matches, config)
+    write_sfm(args.out, res, scene.views.names, scene.views.original_sizes, args.colmap_max_points,
+              {"time_match_s": t_match})
+    log.info("ggpt sfm: %d points, BA %s, %.1f s; wrote %s", len(res.points),
+             "converged" if res.ba_converged else "failed (prior cameras kept)", res.timings["time_total_s"], args.out)
+    return 0
+
+
+def write_sfm(out: Path, res: SfMResult, names: list[str], sizes: list[tuple[int, int]],
+              colmap_max_points: int = 200000, extra: dict | None = None) -> None:
+    """Write the PLY, COLMAP model, guidance .npz and JSON summary of an SfM result into ``out``."""
+    from ggpt.io.colmap import write_colmap
+    from ggpt.io.ply import write_ply
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_ply(out / "sfm_points.ply", res.points.numpy(), res.colors.numpy())
+    keep = _subset(len(res.points), colmap_max_points)
+    remap = torch.full((len(res.points),), -1, dtype=torch.long)
+    remap[keep] = torch.arange(len(keep))
+    obs = remap[res.obs_point] >= 0
+    write_colmap(out / "sparse", res.cameras, names, sizes, res.points[keep], res.colors[keep],
+                 remap[res.obs_point[obs]], res.obs_view[obs], res.obs_pixel[obs])
+    np.savez_compressed(out / "guidance.npz", points=res.points.numpy(), colors=res.colors.numpy(),
+                        obs_point=res.obs_point.numpy(), obs_view=res.obs_view.numpy(),
+                        obs_pixel=res.obs_pixel.numpy(), guidance=res.guidance.numpy(),
+                        guidance_mask=res.guidance_mask.numpy(), extrinsics=res.cameras.extrinsics.numpy(),
+                        intrinsics=res.cameras.intrinsics.numpy())
+    summary = {**(extra or {}), **res.timings, "ba_converged": res.ba_converged, "excluded_views": res.excluded_views,
+               "num_points": len(res.points), "num_observations": len(res.obs_point),
+               "colmap_points": len(keep), "guided_fraction": float(res.guidance_mask.float().mean())}
+    (out / "sfm.json").write_text(json.dumps(summary, indent=2))
+
+
+def _subset(m: int, limit: int) -> torch.Tensor:
+    """Sorted indices of at most ``limit`` of ``m`` points (all when m <= limit), seeded."""
+    if m <= limit:
+        return torch.arange(m)
+    log.info("COLMAP model: writing %d of %d points (--colmap-max-points)", limit, m)
+    return torch.randperm(m, generator=torch.Generator().manual_seed(0))[:limit].sort().values

@@ -1,0 +1,37 @@
+import json
+
+import numpy as np
+import pycolmap
+import torch
+
+from ggpt.cli import main
+from ggpt.io.ply import read_ply
+from ggpt.io.scene import write_scene
+from ggpt.sfm.synthetic import box_room, perturb_cameras
+from ggpt.types import Scene
+
+
+def test_ggpt_sfm_writes_ply_colmap_guidance_and_timings(tmp_path):
+    room = box_room(3, 96, 72)
+    scene = Scene(room.views, prior=room.prior(perturb_cameras(room.cameras, 0.5, 0.02)))
+    write_scene(scene, tmp_path / "scene")
+    out = tmp_path / "out"
+    assert main(["sfm", str(tmp_path / "scene"), "--out", str(out), "--width", "96", "--anchors", "256",
+                 "--colmap-max-points", "500"]) == 0
+    summary = json.loads((out / "sfm.json").read_text())
+    assert summary["num_points"] > 1000 and summary["colmap_points"] == 500
+    assert {"time_match_s", "time_ba_s", "time_dlt_s"} <= set(summary)
+    ply = read_ply(out / "sfm_points.ply")
+    assert len(ply["x"]) == summary["num_points"] and "red" in ply
+    g = np.load(out / "guidance.npz")
+    assert g["guidance"].shape == (3, 72, 96, 3) and g["guidance_mask"].any()
+    assert np.isfinite(g["points"]).all()
+    rec = pycolmap.Reconstruction(str(out / "sparse"))
+    assert rec.num_images() == 3 and rec.num_points3D() == 500
+
+
+def test_ggpt_sfm_without_prior_fails_with_a_message(tmp_path, capsys):
+    room = box_room(2, 32, 24)
+    write_scene(Scene(room.views), tmp_path / "scene")
+    assert main(["sfm", str(tmp_path / "scene"), "--out", str(tmp_path / "out"), "--width", "32"]) == 1
+    assert "prior.npz" in capsys.readouterr().err
