@@ -1,0 +1,194 @@
+"""GGPT inference over patches, and the training sample of one chunk (paper sec. 3.2, supp. C.2).
+
+Inference: align X_d to X_s (trimmed Umeyama over linked pixels), cover X_s with chunks, normalise
+each chunk to the unit cube, run the network on batches of chunks, de-normalise, average the
+predictions of every dense point over the chunks that hold it, and keep the aligned prior where no
+chunk reached.
+
+The network is any callable ``net(coords, is_guidance, link, has_link, offsets) -> (x_hat, conf)``
+on the concatenated points of B chunks (coords (P, 3) in each chunk's unit cube, offsets (B,)
+cumulative counts); x_hat (P, 3) is in the same unit cubes, conf (P,) >= 1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import torch
+from torch import Tensor
+
+from ggpt.geometry.align import apply_sim3
+from ggpt.refine.align import align_prior_to_sfm, robust_umeyama
+from ggpt.refine.patches import Chunk, ChunkInput, PatchConfig, chunk_input, denormalize, inference_chunks, normalize, \
+    training_chunk
+from ggpt.types import Prior, Reconstruction, SfMResult
+
+Net = Callable[[Tensor, Tensor, Tensor, Tensor, Tensor], tuple[Tensor, Tensor]]
+
+
+@dataclass
+class GGPTRefineConfig:
+    """Inference settings (patching from the paper; batching is this machine's choice)."""
+
+    patches: PatchConfig = field(default_factory=PatchConfig)
+    max_batch_points: int = 400_000  # points per network call (several small chunks share a call)
+    max_batch_chunks: int = 24  # chunks per network call (the paper's training batch)
+    seed: int = 0  # anchor sampling
+    device: str = "cpu"
+
+
+def average_overlaps(num_points: int, chunks: list[Chunk], preds: list[Tensor],
+                     conf: list[Tensor] | None = None) -> tuple[Tensor, Tensor, Tensor]:
+    """Mean prediction per dense point over the chunks that hold it.
+
+    Args:
+        num_points: P, the number of dense points.
+        chunks: the chunks; ``preds[b]`` (Pd_b, 3) and ``conf[b]`` (Pd_b,) are for ``chunks[b].dense_idx``.
+    Returns:
+        (P, 3) mean predictions (zero where count is 0), (P,) mean confidence, (P,) long counts.
+    """
+    total = torch.zeros(num_points, 3, dtype=torch.float64)
+    csum = torch.zeros(num_points, dtype=torch.float64)
+    count = torch.zeros(num_points, dtype=torch.long)
+    for b, (ch, p) in enumerate(zip(chunks, preds)):
+        total.index_add_(0, ch.dense_idx, p.double())
+        count.index_add_(0, ch.dense_idx, torch.ones_like(ch.dense_idx))
+        if conf is not None:
+            csum.index_add_(0, ch.dense_idx, conf[b].double())
+    den = count.clamp_min(1).double()
+    return (total / den[:, None]).float(), (csum / den).float(), count
+
+
+def batch_chunks(chunks: list[Chunk], max_points: int, max_chunks: int) -> list[list[Chunk]]:
+    """Greedy consecutive groups of chunks with at most ``max_points`` points (or one chunk) and ``max_chunks``."""
+    groups: list[list[Chunk]] = []
+    cur: list[Chunk] = []
+    n = 0
+    for ch in chunks:
+        if cur and (n + ch.num_points > max_points or len(cur) >= max_chunks):
+            groups.append(cur)
+            cur, n = [], 0
+        cur.append(ch)
+        n += ch.num_points
+    if cur:
+        groups.append(cur)
+    return groups
+
+
+def run_chunks(net: Net, chunks: list[Chunk], dense: Tensor, links: Tensor, has_link: Tensor, guide: Tensor,
+               config: GGPTRefineConfig = GGPTRefineConfig()) -> tuple[list[Tensor], list[Tensor]]:
+    """Network predictions of the dense points of every chunk, de-normalised to X_s's frame.
+
+    Returns:
+        per chunk, (Pd, 3) predicted positions and (Pd,) confidence.
+    """
+    preds: list[Tensor] = []
+    confs: list[Tensor] = []
+    for group in batch_chunks(chunks, config.max_batch_points, config.max_batch_chunks):
+        inp = chunk_input(group, dense, links, has_link, guide)
+        x_hat, conf = _call(net, inp, config.device)
+        start = 0
+        for ch, end in zip(group, inp.offsets.tolist()):
+            nd = ch.dense_idx.numel()
+            preds.append(denormalize(x_hat[start:start + nd].cpu().float(), ch))
+            confs.append(conf[start:start + nd].cpu().float())
+            start = end
+    return preds, confs
+
+
+def _call(net: Net, inp: ChunkInput, device: str) -> tuple[Tensor, Tensor]:
+    dev = torch.device(device)
+    with torch.no_grad():
+        x_hat, conf = net(inp.coords.to(dev), inp.is_guidance.to(dev), inp.link.to(dev), inp.has_link.to(dev),
+                          inp.offsets.to(dev))
+    p = inp.coords.shape[0]
+    if x_hat.shape != (p, 3) or conf.reshape(-1).shape != (p,):
+        raise ValueError(f"GGPT network returned x_hat {tuple(x_hat.shape)} and conf {tuple(conf.shape)}; "
+                         f"expected ({p}, 3) and ({p},)")
+    if not bool(torch.isfinite(x_hat).all()):
+        raise ValueError("GGPT network returned non-finite x_hat")
+    return x_hat, conf.reshape(-1)
+
+
+def refine_ggpt(prior: Prior, sfm: SfMResult, net: Net, config: GGPTRefineConfig = GGPTRefineConfig(),
+                colors: Tensor | None = None) -> Reconstruction:
+    """Refine a prior with a GGPT network over patches.
+
+    Args:
+        prior: X_d (N, H, W, 3).
+        sfm: X_s, its guidance map and mask, and cameras (in X_s's frame).
+        net: the network (see the module docstring); put it in eval mode before calling.
+        colors: (N, H, W, 3) RGB for the output, mid-grey if None.
+    Returns:
+        a Reconstruction in X_s's frame with the SfM cameras; ``conf`` is the mean network confidence
+        (>= 1) where a chunk reached and 0 where the aligned prior was kept.
+    """
+    n, h, w, _ = prior.points.shape
+    aligned = apply_sim3(align_prior_to_sfm(prior.points, sfm), prior.points)
+    dense = aligned.reshape(-1, 3)
+    links = sfm.guidance.reshape(-1, 3)
+    has_link = sfm.guidance_mask.reshape(-1)
+    gen = torch.Generator().manual_seed(config.seed)
+    chunks, _ = inference_chunks(dense, sfm.points, config.patches, gen)
+    preds, confs = run_chunks(net, chunks, dense, links, has_link, sfm.points, config)
+    mean, conf, count = average_overlaps(dense.shape[0], chunks, preds, confs)
+    reached = count > 0
+    out = torch.where(reached[:, None], mean, dense)
+    colors = torch.full((n, h, w, 3), 0.5) if colors is None else colors
+    return Reconstruction(out.reshape(n, h, w, 3), torch.where(reached, conf, 0.0).reshape(n, h, w), sfm.cameras,
+                          colors, method="ggpt")
+
+
+@dataclass
+class TrainingSample:
+    """One training chunk: the network input and the per-point targets.
+
+    Attributes:
+        coords, is_guidance, link, has_link: as in ``ChunkInput`` for one chunk (dense then guidance points).
+        target: (P, 3) ground truth in the chunk's unit cube (GT pre-aligned to X_s's frame); zero where invalid.
+        valid: (P,) bool, points with ground truth (valid dense pixels; guidance points have none).
+        half_width: the chunk's r, to bring unit-cube errors back to X_s's units.
+    """
+
+    coords: Tensor
+    is_guidance: Tensor
+    link: Tensor
+    has_link: Tensor
+    target: Tensor
+    valid: Tensor
+    half_width: float
+
+
+def make_training_sample(prior: Prior, sfm: SfMResult, gt_points: Tensor, valid: Tensor,
+                         generator: torch.Generator | None = None,
+                         config: PatchConfig = PatchConfig()) -> TrainingSample | None:
+    """One random training chunk of a scene, or None when no chunk has enough guidance points.
+
+    X_d is aligned to X_s (trimmed Umeyama over linked pixels); the ground truth is aligned to X_s's
+    frame the same way, by the similarity of the GT points at valid linked pixels onto their links.
+
+    Args:
+        prior: X_d (N, H, W, 3).
+        sfm: X_s and its guidance map.
+        gt_points: (N, H, W, 3) metric ground-truth points; valid: (N, H, W) bool.
+    """
+    if gt_points.shape != prior.points.shape or valid.shape != prior.points.shape[:3]:
+        raise ValueError(f"make_training_sample: gt_points {tuple(gt_points.shape)} and valid {tuple(valid.shape)} "
+                         f"must match the prior's {tuple(prior.points.shape)}")
+    dense = apply_sim3(align_prior_to_sfm(prior.points, sfm), prior.points).reshape(-1, 3)
+    both = valid & sfm.guidance_mask
+    if int(both.sum()) < 3:
+        return None
+    gt = apply_sim3(robust_umeyama(gt_points[both], sfm.guidance[both]), gt_points).reshape(-1, 3)
+    links = sfm.guidance.reshape(-1, 3)
+    has_link = sfm.guidance_mask.reshape(-1)
+    chunk = training_chunk(dense, sfm.points, config, generator)
+    if chunk is None:
+        return None
+    inp = chunk_input([chunk], dense, links, has_link, sfm.points)
+    ng = chunk.guide_idx.numel()
+    v = torch.cat([valid.reshape(-1)[chunk.dense_idx], torch.zeros(ng, dtype=torch.bool)])
+    target = torch.cat([normalize(gt[chunk.dense_idx], chunk), torch.zeros(ng, 3)])
+    target = torch.where(v[:, None], target, 0.0)
+    return TrainingSample(inp.coords, inp.is_guidance, inp.link, inp.has_link, target, v, chunk.half_width)
