@@ -15,6 +15,7 @@ COMMAND_MODULES = [
     "ggpt.commands.demo",
     "ggpt.eval.cli",
     "ggpt.sfm.cli",
+    "ggpt.synth.cli",
 ]
 BENCH_MODULES: list[str] = ["ggpt.matching.bench", "ggpt.sfm.bench"]
 

@@ -1,0 +1,172 @@
+"""The deterministic benchmark suite and the training set, written as scene folders.
+
+Benchmark: ``DIR/<family>-<N>/<seq id>/`` for every family x N in {4, 8, 16} (8 sequences each by
+default, 32 with ``full``), plus windows of the real ``hololens-000`` sequence as ``DIR/hololens-<N>/``.
+Every scene has ``prior.npz`` (vggt profile) and ``prior_<profile>.npz`` for the others. The prior of
+each profile is scored against the ground truth (robust Sim3, ``ggpt.eval``) into ``calibration.json``.
+
+Training: ``DIR/<seq id>/`` indoor sequences of 4 to 16 views; sharded and resumable.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ggpt.prior.simulated import PROFILES
+from ggpt.synth.generate import DONE, hash_seed, is_done, render_sequence, write_sequence
+
+log = logging.getLogger(__name__)
+
+VIEW_COUNTS = (4, 8, 16)
+BENCH_FAMILIES = ("indoor", "outdoor", "object")
+METRICS = ("auc5", "auc10", "pose_auc5")
+
+
+@dataclass(frozen=True)
+class Job:
+    """One sequence to make: synthetic (family, N, index) or a real window (family 'hololens')."""
+
+    family: str
+    num_views: int
+    index: int
+    out: str
+    source: str = ""
+    start: int = 0
+    stride: int = 1
+
+
+def _init_worker() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def _score(scene_gt, priors: dict) -> dict:
+    from ggpt.eval.metrics import evaluate_prior
+
+    out = {}
+    for name, prior in priors.items():
+        m = evaluate_prior(prior, scene_gt)
+        out[name] = {k: (None if m.get(k) is None else float(m[k])) for k in METRICS}
+    return out
+
+
+def run_job(job: Job) -> tuple[Job, dict]:
+    """Make (or reuse) one benchmark sequence and score its priors; returns the job and its scores."""
+    root = Path(job.out)
+    marker = root / DONE
+    if marker.exists():
+        info = json.loads(marker.read_text())
+        if "scores" in info:
+            return job, info["scores"]
+    if job.family == "hololens":
+        from ggpt.prior.simulated import simulate_prior
+        from ggpt.synth.generate import Sequence
+        from ggpt.synth.importer import load_window
+        from ggpt.types import Scene
+
+        frames = [job.start + k * job.stride for k in range(job.num_views)]
+        views, gt, filled = load_window(job.source, frames)
+        seed = hash_seed("bench", job.family, job.num_views, job.start)
+        priors = {p: simulate_prior(gt, views.images, p, seed=hash_seed(seed, p), fill=filled) for p in PROFILES}
+        seq = Sequence(Scene(views, gt, priors["vggt"]), priors, "real", seed)
+        meta = {"source": job.source, "frames": frames}
+    else:
+        seed = hash_seed("bench", job.family, job.num_views, job.index)
+        seq = render_sequence(job.family, job.num_views, seed)
+        meta = {}
+    scores = _score(seq.scene.gt, seq.priors)
+    write_sequence(seq, root, meta={**meta, "scores": scores})
+    return job, scores
+
+
+def benchmark_jobs(out: Path, sequences: int, hololens: Path | None, families=BENCH_FAMILIES,
+                   view_counts=VIEW_COUNTS) -> list[Job]:
+    jobs = [Job(f, n, i, str(out / f"{f}-{n}" / f"{i:04d}")) for n in sorted(view_counts, reverse=True)
+            for f in families for i in range(sequences)]
+    if hololens is not None:
+        from ggpt.synth.importer import read_rgbd, window_starts
+
+        total = len(read_rgbd(hololens)[0])
+        for n in view_counts:
+            for i, s in enumerate(window_starts(total, n, 1, sequences)):
+                jobs.append(Job("hololens", n, i, str(out / f"hololens-{n}" / f"{s:05d}"), str(hololens), s, 1))
+    return jobs
+
+
+def run_jobs(jobs: list[Job], workers: int, desc: str) -> list[tuple[Job, dict]]:
+    from tqdm import tqdm
+
+    results = []
+    if workers <= 1:
+        _init_worker()
+        for job in tqdm(jobs, desc=desc):
+            results.append(run_job(job))
+        return results
+    import multiprocessing as mp
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    with mp.get_context("spawn").Pool(workers, initializer=_init_worker) as pool:
+        for r in tqdm(pool.imap_unordered(run_job, jobs), total=len(jobs), desc=desc):
+            results.append(r)
+    return results
+
+
+def calibration(results: list[tuple[Job, dict]]) -> dict:
+    """{split: {profile: {metric: mean over sequences, 'sequences': count}}}."""
+    table: dict = {}
+    for job, scores in results:
+        split = f"{job.family}-{job.num_views}"
+        for prof, m in scores.items():
+            table.setdefault(split, {}).setdefault(prof, []).append(m)
+    out: dict = {}
+    for split in sorted(table, key=_split_key):
+        out[split] = {}
+        for prof, rows in table[split].items():
+            agg = {k: float(np.mean([r[k] for r in rows if r[k] is not None])) if any(r[k] is not None for r in rows)
+                   else None for k in METRICS}
+            out[split][prof] = {**agg, "sequences": len(rows)}
+    return out
+
+
+def _split_key(split: str) -> tuple:
+    fam, n = split.rsplit("-", 1)
+    order = {f: i for i, f in enumerate(BENCH_FAMILIES + ("hololens",))}
+    return order.get(fam, 99), int(n)
+
+
+def calibration_table(cal: dict) -> str:
+    """Markdown: one row per split, auc5 / auc10 / pose_auc5 for every profile."""
+    profiles = list(PROFILES)
+    head = "| split | " + " | ".join(f"{p} auc5 / auc10 / pose_auc5" for p in profiles) + " |"
+    sep = "| --- |" + " --- |" * len(profiles)
+    rows = [head, sep]
+    for split, per in cal.items():
+        cells = []
+        for p in profiles:
+            m = per.get(p)
+            cells.append("-" if m is None else " / ".join("-" if m[k] is None else f"{m[k]:.1f}" for k in METRICS))
+        rows.append(f"| {split} | " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
+def train_jobs(out: Path, num: int, shard: int, shards: int) -> list[tuple[int, Path]]:
+    """(index, folder) of the training sequences of one shard (index % shards == shard)."""
+    return [(i, out / f"{i:06d}") for i in range(num) if i % shards == shard]
+
+
+def make_train_sequence(item: tuple[int, str]) -> str:
+    """Make one training sequence (indoor, 4 to 16 views) unless it is already finished."""
+    i, root = item
+    if is_done(root):
+        return root
+    seed = hash_seed("train", i)
+    n = int(np.random.default_rng(seed).integers(4, 17))
+    write_sequence(render_sequence("indoor", n, seed), root)
+    return root

@@ -1,0 +1,142 @@
+"""Commands ``ggpt synth {benchmark,train,sample,gallery}`` and ``ggpt import``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from ggpt.prior.simulated import PROFILES
+
+HOLOLENS = Path(__file__).resolve().parents[4] / "shared" / "data" / "hololens-000"
+SAMPLE_SEED = 20260301
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    synth = sub.add_parser("synth", help="the synthetic world: benchmark suite, training set, sample scene, gallery")
+    ss = synth.add_subparsers(dest="synth", metavar="SUBCOMMAND", required=True)
+
+    p = ss.add_parser("benchmark", help="write the fixed benchmark splits and the prior calibration table")
+    p.add_argument("--out", type=Path, required=True, help="output folder (outside the repository)")
+    p.add_argument("--sequences", type=int, default=8, help="sequences per split (default 8)")
+    p.add_argument("--full", action="store_true", help="32 sequences per split, as in the paper")
+    p.add_argument("--families", nargs="+", default=["indoor", "outdoor", "object"])
+    p.add_argument("--views", nargs="+", type=int, default=[4, 8, 16])
+    p.add_argument("--hololens", type=Path, default=HOLOLENS, help="real RGB-D sequence for the hololens-N splits")
+    p.add_argument("--no-hololens", action="store_true", help="skip the real-image splits")
+    p.add_argument("--workers", type=int, default=2)
+    p.set_defaults(func=run_benchmark)
+
+    p = ss.add_parser("train", help="write indoor training sequences (4 to 16 views), sharded and resumable")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--num", type=int, required=True, help="total number of sequences over all shards")
+    p.add_argument("--shard", default="0/1", help="K/M: make the sequences with index %% M == K")
+    p.add_argument("--workers", type=int, default=2)
+    p.set_defaults(func=run_train)
+
+    p = ss.add_parser("sample", help="write the small embedded sample scene (6 indoor views)")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--views", type=int, default=6)
+    p.set_defaults(func=run_sample)
+
+    p = ss.add_parser("gallery", help="a PNG page: one scene per family, views, depth and prior error")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--hololens", type=Path, default=HOLOLENS)
+    p.set_defaults(func=run_gallery)
+
+    p = sub.add_parser("import", help="turn an RGB-D sequence with poses into N-view scene folders with priors")
+    p.add_argument("source", type=Path, help="folder with images/, depth/ (uint16 mm PNG), poses.txt (c2w), K.txt")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--views", type=int, nargs="+", default=[8], help="views per window (one folder per N)")
+    p.add_argument("--stride", type=int, default=1, help="frames between consecutive views of a window")
+    p.add_argument("--windows", type=int, default=8, help="windows per N, evenly spaced along the sequence")
+    p.add_argument("--profiles", nargs="+", default=list(PROFILES), choices=list(PROFILES))
+    p.set_defaults(func=run_import)
+
+
+def run_benchmark(args: argparse.Namespace) -> int:
+    from ggpt.synth.bench import benchmark_jobs, calibration, calibration_table, run_jobs
+
+    sequences = 32 if args.full else args.sequences
+    hololens = None if args.no_hololens else args.hololens
+    if hololens is not None and not hololens.exists():
+        raise FileNotFoundError(f"real sequence {hololens} does not exist (pass --no-hololens to skip it)")
+    t0 = time.time()
+    jobs = benchmark_jobs(args.out, sequences, hololens, tuple(args.families), tuple(args.views))
+    results = run_jobs(jobs, args.workers, "benchmark")
+    cal = calibration(results)
+    wall = time.time() - t0
+    table = calibration_table(cal)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "calibration.json").write_text(json.dumps({"splits": cal, "sequences_per_split": sequences,
+                                                           "wall_seconds": round(wall, 1)}, indent=1))
+    (args.out / "calibration.md").write_text(table + "\n")
+    print(table)
+    print(f"\n{len(jobs)} sequences in {wall:.0f} s -> {args.out}")
+    return 0
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from ggpt.synth.bench import make_train_sequence, train_jobs
+
+    try:
+        k, m = (int(x) for x in args.shard.split("/"))
+        assert 0 <= k < m
+    except (ValueError, AssertionError):
+        raise SystemExit(f"ggpt synth train: --shard {args.shard!r}: expected K/M with 0 <= K < M")
+    items = [(i, str(p)) for i, p in train_jobs(args.out, args.num, k, m)]
+    if args.workers <= 1:
+        for it in tqdm(items, desc=f"train shard {k}/{m}"):
+            make_train_sequence(it)
+    else:
+        import multiprocessing as mp
+
+        from ggpt.synth.bench import _init_worker
+
+        with mp.get_context("spawn").Pool(args.workers, initializer=_init_worker) as pool:
+            for _ in tqdm(pool.imap_unordered(make_train_sequence, items), total=len(items),
+                          desc=f"train shard {k}/{m}"):
+                pass
+    print(f"{len(items)} sequences of shard {k}/{m} in {args.out}")
+    return 0
+
+
+def run_sample(args: argparse.Namespace) -> int:
+    from ggpt.synth.sample import write_sample
+
+    root = write_sample(args.out, args.views, SAMPLE_SEED)
+    size = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
+    print(f"sample scene ({args.views} indoor views) in {root}: {size / 1e6:.1f} MB")
+    return 0
+
+
+def run_gallery(args: argparse.Namespace) -> int:
+    from ggpt.synth.gallery import gallery
+    from ggpt.synth.generate import hash_seed, render_sequence
+
+    rows = []
+    for fam in ("indoor", "outdoor", "object"):
+        seq = render_sequence(fam, 8, hash_seed("bench", fam, 8, 0), profiles=("vggt",))
+        rows.append((f"{fam} (8 views)", seq.scene.views, seq.scene.gt, seq.priors["vggt"]))
+    if args.hololens is not None and args.hololens.exists():
+        from ggpt.prior.simulated import simulate_prior
+        from ggpt.synth.importer import load_window
+
+        views, gt, filled = load_window(args.hololens, list(range(40, 56, 2)))
+        rows.append(("hololens-000 (real, 8 views)", views, gt, simulate_prior(gt, views.images, "vggt", 0, fill=filled)))
+    out = gallery(rows, args.out)
+    print(f"gallery -> {out}")
+    return 0
+
+
+def run_import(args: argparse.Namespace) -> int:
+    from ggpt.synth.importer import import_sequence
+
+    for n in args.views:
+        out = args.out / f"{args.source.name}-{n}"
+        written = import_sequence(args.source, out, n, args.stride, args.windows, tuple(args.profiles))
+        print(f"{len(written)} windows of {n} views -> {out}")
+    return 0
