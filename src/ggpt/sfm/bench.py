@@ -92,34 +92,41 @@ def pycolmap_triangulate(pixels: Tensor, visible: Tensor, cameras: Cameras) -> T
 
 
 def compare_dlt_with_pycolmap(points: Tensor, pixels: Tensor, visible: Tensor, cameras: Cameras,
-                              colmap_points: int = 2000) -> dict[str, float]:
+                              colmap_points: int = 2000, repeats: int = 5) -> dict[str, float]:
     """Speed and accuracy of the batched DLT against per-point pycolmap triangulation.
 
     The DLT runs on all tracks; pycolmap on the first ``colmap_points`` (its cost per point is
-    constant, so the per-point times compare). Errors are medians over the tracks both solved.
+    constant, so the per-point times compare). Each timing is the best of ``repeats`` runs (the
+    machine is shared; the minimum is the least disturbed). Errors are medians over the tracks
+    both solved.
 
     Args:
         points: (M, 3) ground truth; pixels (M, N, 2); visible (M, N); cameras: the exact cameras.
     Returns:
         dlt_us_per_point, colmap_us_per_point, speedup, dlt_median_err, colmap_median_err,
-        error_ratio (DLT / pycolmap), num_points.
+        error_ratio (DLT / pycolmap), num_points, num_compared, threads.
     """
     from ggpt.sfm.triangulation import triangulate_dlt
 
+    def best(fn):
+        times, out = [], None
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            out = fn()
+            times.append(time.perf_counter() - t0)
+        return min(times), out
+
     triangulate_dlt(pixels[:1000], visible[:1000], cameras.proj)  # warm-up
-    t0 = time.perf_counter()
-    dlt = triangulate_dlt(pixels, visible, cameras.proj)
-    t_dlt = (time.perf_counter() - t0) / len(pixels)
+    t_dlt, dlt = best(lambda: triangulate_dlt(pixels, visible, cameras.proj))
     m = min(colmap_points, len(pixels))
-    t0 = time.perf_counter()
-    ref = pycolmap_triangulate(pixels[:m], visible[:m], cameras)
-    t_ref = (time.perf_counter() - t0) / m
+    t_ref, ref = best(lambda: pycolmap_triangulate(pixels[:m], visible[:m], cameras))
+    t_dlt, t_ref = t_dlt / len(pixels), t_ref / m
     both = torch.isfinite(ref).all(1) & torch.isfinite(dlt[:m]).all(1)
     e_dlt = float((dlt[:m][both].double() - points[:m][both].double()).norm(dim=1).median())
     e_ref = float((ref[both] - points[:m][both].double()).norm(dim=1).median())
     return {"dlt_us_per_point": t_dlt * 1e6, "colmap_us_per_point": t_ref * 1e6, "speedup": t_ref / t_dlt,
             "dlt_median_err": e_dlt, "colmap_median_err": e_ref, "error_ratio": e_dlt / e_ref,
-            "num_points": len(pixels), "num_compared": int(both.sum())}
+            "num_points": len(pixels), "num_compared": int(both.sum()), "threads": torch.get_num_threads()}
 
 
 def bench_ba_synthetic(num_views: int = 8, width: int = 518, height: int = 388, noise_px: float = 0.5,
@@ -175,6 +182,8 @@ def run_bench(args) -> int:
     from ggpt.sfm.pipeline import SfMConfig
 
     rows: dict[str, dict[str, float]] = {}
+    if args.threads:
+        torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     cfg = SfMConfig(ba=BAConfig(loss_scale_px=args.loss_scale))
     rows["ba_synthetic_8views"] = bench_ba_synthetic(config=cfg)
@@ -220,4 +229,5 @@ def register_bench(sub) -> None:
     p.add_argument("--dlt-points", type=int, default=20000, help="tracks for the DLT comparison")
     p.add_argument("--colmap-points", type=int, default=2000, help="of which pycolmap triangulates this many")
     p.add_argument("--loss-scale", type=float, default=1.0, help="Cauchy scale of BA in pixels")
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     p.set_defaults(func=run_bench)

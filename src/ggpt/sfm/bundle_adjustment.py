@@ -121,10 +121,13 @@ def build_reconstruction(cameras: Cameras, views: list[int], points: Tensor, tra
         add_camera_and_image(rec, cam, f"{i:06d}", i + 1, ext[i], pix[vis[:, i], i])
     ids = np.full(len(vis), -1, dtype=np.int64)
     xyz = points.double().numpy()
-    for j in np.nonzero(use)[0]:
-        obs = np.nonzero(vis[j])[0]
+    jj, kk = np.nonzero(vis & use[:, None])  # observations of the used tracks, grouped by track
+    image_id, point2d = (kk + 1).tolist(), kp_idx[jj, kk].tolist()
+    bounds = np.searchsorted(jj, np.arange(len(vis) + 1)).tolist()
+    for j in np.nonzero(use)[0].tolist():  # one pycolmap call per point: the cost of building is here
         track = pycolmap.Track()
-        track.add_elements([pycolmap.TrackElement(int(k) + 1, int(kp_idx[j, k])) for k in obs])
+        for o in range(bounds[j], bounds[j + 1]):
+            track.add_element(image_id[o], point2d[o])
         ids[j] = rec.add_point3D(xyz[j], track)
     return rec, ids
 
