@@ -1,6 +1,6 @@
 import torch
 
-from ggpt.sfm.guidance import guidance_maps
+from ggpt.sfm.guidance import guidance_maps, link_pixels
 from ggpt.sfm.synthetic import box_cameras
 
 
@@ -28,3 +28,14 @@ def test_guidance_matches_a_loop():
     assert torch.equal(mask, expect_mask)
     assert torch.allclose(guidance[mask].double(), total[mask] / count[mask][:, None], atol=1e-5)
     assert (guidance[~mask] == 0).all()
+
+
+def test_link_pixels_does_not_depend_on_the_order_of_observations():
+    cams = box_cameras(3, 16, 12, seed=3)
+    points = torch.randn(30, 3) * 0.5 + torch.tensor([0.0, 0.0, 3.0])
+    obs_point = torch.randint(0, 30, (100,))
+    obs_view = torch.randint(0, 3, (100,))
+    order = torch.argsort(obs_point)
+    px, inside = link_pixels(points, obs_point, obs_view, cams)
+    px_sorted, inside_sorted = link_pixels(points, obs_point[order], obs_view[order], cams)
+    assert torch.equal(px[order], px_sorted) and torch.equal(inside[order], inside_sorted)
