@@ -583,7 +583,7 @@ def outdoor_world(rng: np.random.Generator) -> World:
                    free_box=np.array([[-length + 2, -half + 1.0, 1.3], [length - 2, half - 1.0, 2.2]], np.float32),
                    family="outdoor", anchors=anchors.astype(np.float32),
                    meta={"size": (2 * length, 2 * half, 20), "height": (1.4, 2.0), "step": rng.uniform(1.0, 4.0),
-                         "min_depth": 4.0, "min_valid": 0.35, "max_median_depth": 40.0})
+                         "min_depth": 4.0, "min_valid": 0.35, "max_median_depth": 40.0, "max_overlap": 0.95})
 
 
 # ----------------------------------------------------------------------------------------------- object
@@ -644,5 +644,5 @@ def object_world(rng: np.random.Generator) -> World:
                    free_box=np.array([center - 3 * extent, center + 3 * extent], np.float32).clip(-100, 100),
                    family="object", anchors=center[None].astype(np.float32),
                    meta={"center": center, "extent": extent, "radius": (extent * 0.9, extent * 1.5),
-                         "arc": rng.uniform(np.pi / 2, 1.3 * np.pi), "min_depth": 0.2, "min_valid": 0.08,
+                         "arc": rng.uniform(np.pi / 2, 1.3 * np.pi), "min_depth": 0.2, "min_valid": 0.08, "max_overlap": 0.98,
                          "max_median_depth": 10 * extent})

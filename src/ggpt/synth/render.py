@@ -101,7 +101,9 @@ class Renderer:
         radiance = self._background(d).astype(np.float32)
         idx = np.nonzero(valid)[0]
         if len(idx):
-            radiance[idx] = self._shade(o, d[idx], t[idx], prim[idx], hit["u"][idx], hit["v"][idx], hit["Ng"][idx])
+            pixel_angle = 1.0 / float(np.asarray(intrinsics)[0, 0])
+            radiance[idx] = self._shade(o, d[idx], t[idx], prim[idx], hit["u"][idx], hit["v"][idx], hit["Ng"][idx],
+                                        pixel_angle)
         img = radiance.reshape(height, width, 3)
         img = _camera_response(img, rng, camera)
         return img, t.reshape(height, width)
@@ -121,7 +123,7 @@ class Renderer:
         g = 0.8 + 0.2 * np.clip(-dn[:, 1:2], -1, 1)
         return np.broadcast_to(w.background, d.shape) * g
 
-    def _shade(self, origin, d, t, prim, u, v, ng) -> np.ndarray:
+    def _shade(self, origin, d, t, prim, u, v, ng, pixel_angle: float) -> np.ndarray:
         """Radiance (M, 3) at M hits: solid textures, ambient, point/sun lights with shadows, gloss."""
         w = self.world
         p = (origin[None].astype(np.float32) + d * t[:, None]).astype(np.float32)
@@ -132,18 +134,20 @@ class Renderer:
         n *= np.where(_dot(n, dn) > 0, -1, 1).astype(np.float32)[:, None]
         g = ng * np.where(_dot(ng, dn) > 0, -1, 1).astype(np.float32)[:, None]
         g *= (1 / np.sqrt(_dot(g, g)).clip(1e-9))[:, None]
+        ray_len = t * np.sqrt(_dot(d, d))
+        footprint = (ray_len * pixel_angle / np.clip(-_dot(n, dn), 0.2, 1)).astype(np.float32)
         mats = w.face_material[prim]
         order = np.argsort(mats, kind="stable")
         sm = mats[order]
         starts = np.flatnonzero(np.r_[True, sm[1:] != sm[:-1]])
         ends = np.r_[starts[1:], len(sm)]
-        ps, ns = p[order], n[order]
+        ps, ns, fs = p[order], n[order], footprint[order]
         alb_s = np.empty((len(p), 3), np.float32)
         spec_s = np.zeros(len(p), np.float32)
         emit_s = np.zeros(len(p), np.float32)
         for a, b in zip(starts, ends):
             m = w.materials[sm[a]]
-            alb_s[a:b] = albedo(m, ps[a:b], ns[a:b])
+            alb_s[a:b] = albedo(m, ps[a:b], ns[a:b], fs[a:b])
             spec_s[a:b] = m.specular
             emit_s[a:b] = m.emission
         alb = np.empty_like(alb_s)

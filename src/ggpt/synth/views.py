@@ -30,7 +30,8 @@ class ViewSampling:
         fov_deg: range of the horizontal field of view.
         probe_width: width of the depth probe used to accept candidates.
         min_overlap: a new view must see at least this fraction of its pixels in some earlier view.
-        max_overlap: ... and at most this fraction in every earlier view (no duplicates).
+        max_overlap: ... and at most this fraction in every earlier view (no duplicates); a world's
+            ``meta["max_overlap"]`` overrides it.
         max_tries: candidates per view before giving up.
     """
 
@@ -64,12 +65,12 @@ def look_at(center: np.ndarray, target: np.ndarray, roll: float = 0.0, up=(0.0, 
 class _Probe:
     def __init__(self, renderer: Renderer, K: np.ndarray, cfg: ViewSampling):
         self.r = renderer
-        self.s = cfg.probe_width / cfg.width
-        self.w = cfg.probe_width
+        self.w = min(cfg.probe_width, cfg.width)
+        self.s = self.w / cfg.width
         self.h = max(8, int(round(cfg.height * self.s)))
         self.K = K.copy()
-        self.K[:2] *= self.s  # pixel centres at 0: x' = s (x + 0.5) - 0.5, close enough for a probe
-        self.K[:2, 2] = (K[:2, 2] + 0.5) * self.s - 0.5
+        self.K[:2] *= self.s
+        self.K[:2, 2] = (K[:2, 2] + 0.5) * self.s - 0.5  # pixel centres at (0, 0)
 
     def depth(self, E: np.ndarray) -> torch.Tensor:
         return torch.from_numpy(self.r.depth(E, self.K, self.w, self.h))
@@ -151,7 +152,7 @@ def sample_cameras(world: World, renderer: Renderer, n: int, rng: np.random.Gene
             continue
         if accepted:
             ov = [probe.overlap(d, E, da, Ea) for Ea, da in accepted]
-            if max(ov) < cfg.min_overlap * (relax if relax < 1 else 1) or max(ov) > cfg.max_overlap:
+            if max(ov) < cfg.min_overlap * relax or max(ov) > meta.get("max_overlap", cfg.max_overlap):
                 continue
         accepted.append((E, d))
     ext = torch.tensor(np.stack([E for E, _ in accepted]), dtype=torch.float32)
