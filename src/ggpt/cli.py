@@ -17,7 +17,7 @@ COMMAND_MODULES = [
     "ggpt.sfm.cli",
     "ggpt.synth.cli",
 ]
-BENCH_MODULES: list[str] = ["ggpt.matching.bench", "ggpt.sfm.bench"]
+BENCH_MODULES: list[str] = ["ggpt.matching.bench", "ggpt.sfm.bench", "ggpt.refine.bench"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -14,7 +14,8 @@ def toy_gt(n: int = 3, h: int = 24, w: int = 32) -> GroundTruth:
     ext = torch.eye(4).repeat(n, 1, 1)
     ext[:, :3, :3] = axis_angle_to_matrix(torch.stack([torch.tensor([0.0, 0.1 * (i - 1), 0.0]) for i in range(n)]))
     ext[:, 0, 3] = torch.linspace(-0.3, 0.3, n)
-    K = torch.tensor([[30.0, 0, (w - 1) / 2], [0, 30.0, (h - 1) / 2], [0, 0, 1]]).repeat(n, 1, 1)
+    f = 0.9 * w
+    K = torch.tensor([[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1]]).repeat(n, 1, 1)
     ys, xs = torch.meshgrid(torch.linspace(-1, 1, h), torch.linspace(-1, 1, w), indexing="ij")
     depths = torch.stack([2.0 + 0.2 * torch.sin(3 * xs + i) * torch.cos(2 * ys) for i in range(n)])
     return GroundTruth(depths, Cameras(ext, K, w, h))
@@ -48,16 +49,16 @@ def toy():
     return gt, similarity_prior(gt, [1.0, 1.05, 0.93]), full_sfm(gt)
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def make_gt():
     return toy_gt
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def make_sfm():
     return full_sfm
 
 
-@pytest.fixture
+@pytest.fixture(scope="session")
 def make_prior():
     return similarity_prior

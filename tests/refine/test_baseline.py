@@ -1,6 +1,6 @@
 import torch
 
-from ggpt.refine.baseline import BaselineConfig, joint_bilateral_upsample, refine_baseline, residual_field
+from ggpt.refine.baseline import BaselineConfig, refine_baseline, residual_field
 
 
 def test_similarity_and_per_view_scale_are_fixed_exactly(toy):
@@ -39,14 +39,3 @@ def test_far_from_guidance_keeps_the_aligned_prior_and_outliers_are_dropped():
     field, share = residual_field(query, src, res, sigma=0.1, config=BaselineConfig(knn=8))
     assert torch.allclose(field[-1], torch.zeros(3)) and share[-1] == 0
     assert (field[:50] - 0.01).abs().max() < 0.001  # the first 10 sit on outlying links
-
-
-def test_joint_bilateral_upsample_keeps_coarse_samples_and_respects_depth_edges():
-    H, W = 8, 10
-    pts = torch.zeros(H, W, 3)
-    pts[:, 5:, 2] = 1.0  # a depth step between columns 4 and 5
-    vals = torch.where(torch.arange(W)[None, :, None] >= 5, 1.0, 0.0).expand(H, W, 1)
-    coarse_v, coarse_p = vals[::2, ::2], pts[::2, ::2]
-    up = joint_bilateral_upsample(coarse_v, coarse_p, pts, 2, sigma=0.05)
-    assert torch.equal(up[::2, ::2], coarse_v)
-    assert torch.allclose(up, vals, atol=1e-4)

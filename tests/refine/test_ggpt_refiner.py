@@ -91,3 +91,32 @@ def test_make_training_sample_targets_are_gt_in_the_chunk_cube(make_gt, make_sfm
     # full exact guidance: the linked positions are the targets themselves
     assert torch.allclose(s.target[s.valid], s.link[s.valid], atol=1e-4)
     assert (s.coords[~s.is_guidance] >= 0).all() and (s.coords[~s.is_guidance] <= 1).all()
+
+
+def test_dense_stride_gives_off_grid_pixels_their_neighbours_displacement(make_gt, make_sfm, make_prior):
+    from ggpt.refine.ggpt_refiner import GGPTRefineConfig, network_pixels
+
+    gt = make_gt(h=40, w=48)
+    prior = make_prior(gt, [1.0, 1.0, 1.0])
+    sfm = make_sfm(gt)
+    keep = torch.rand(gt.depths.shape) < 0.1
+    sfm.guidance_mask = keep
+    sfm.guidance = torch.where(keep[..., None], sfm.guidance, 0.0)
+    seen = []
+
+    def shift_net(coords, is_guidance, link, has_link, offsets):
+        starts = [0] + offsets[:-1].tolist()
+        seen.extend(int((~is_guidance[a:b]).sum()) for a, b in zip(starts, offsets.tolist()))
+        return coords + torch.tensor([0.01, 0.0, 0.0]), torch.full((coords.shape[0],), 3.0)
+
+    cfg = GGPTRefineConfig(patches=PatchConfig(min_guidance=50, half_width_frac=1.0), dense_stride=2)
+    rec = refine_ggpt(prior, sfm, shift_net, cfg)
+    proc = network_pixels(keep, 2)
+    assert 0 < max(seen) <= int(proc.sum()) < proc.numel() // 2
+    aligned = apply_sim3(align_prior_to_sfm(prior.points, sfm), prior.points)
+    d = rec.points - aligned
+    reached = rec.conf > 0
+    assert reached[~proc].float().mean() > 0.9
+    expected = d[proc & reached][0]
+    assert torch.allclose(d[reached], expected.expand_as(d[reached]), atol=1e-5)
+    assert torch.allclose(rec.conf[reached], torch.tensor(3.0))

@@ -21,7 +21,8 @@ from torch import Tensor
 from ggpt.geometry.align import apply_sim3
 from ggpt.refine.align import align_prior_to_sfm, robust_umeyama
 from ggpt.refine.patches import Chunk, ChunkInput, PatchConfig, chunk_input, denormalize, inference_chunks, normalize, \
-    training_chunk
+    scene_std, training_chunk
+from ggpt.refine.upsample import joint_bilateral_upsample
 from ggpt.types import Prior, Reconstruction, SfMResult
 
 Net = Callable[[Tensor, Tensor, Tensor, Tensor, Tensor], tuple[Tensor, Tensor]]
@@ -34,6 +35,10 @@ class GGPTRefineConfig:
     patches: PatchConfig = field(default_factory=PatchConfig)
     max_batch_points: int = 400_000  # points per network call (several small chunks share a call)
     max_batch_chunks: int = 24  # chunks per network call (the paper's training batch)
+    dense_stride: int = 1  # 1: every pixel goes through the network (the paper); s > 1: only every s-th pixel
+    #   in x and y plus all linked pixels, the others get the displacement of their grid neighbours
+    #   (joint bilateral in 3D, see ``upsample``), a CPU economy
+    upsample_sigma_frac: float = 0.02  # 3D range σ of that upsampling, as a fraction of R = 3 std(X_s)
     seed: int = 0  # anchor sampling
     device: str = "cpu"
 
@@ -126,18 +131,56 @@ def refine_ggpt(prior: Prior, sfm: SfMResult, net: Net, config: GGPTRefineConfig
     """
     n, h, w, _ = prior.points.shape
     aligned = apply_sim3(align_prior_to_sfm(prior.points, sfm), prior.points)
-    dense = aligned.reshape(-1, 3)
-    links = sfm.guidance.reshape(-1, 3)
-    has_link = sfm.guidance_mask.reshape(-1)
+    proc = network_pixels(sfm.guidance_mask, config.dense_stride).reshape(-1)
+    idx = proc.nonzero()[:, 0]
+    dense = aligned.reshape(-1, 3)[idx]
+    links = sfm.guidance.reshape(-1, 3)[idx]
+    has_link = sfm.guidance_mask.reshape(-1)[idx]
     gen = torch.Generator().manual_seed(config.seed)
     chunks, _ = inference_chunks(dense, sfm.points, config.patches, gen)
     preds, confs = run_chunks(net, chunks, dense, links, has_link, sfm.points, config)
     mean, conf, count = average_overlaps(dense.shape[0], chunks, preds, confs)
     reached = count > 0
-    out = torch.where(reached[:, None], mean, dense)
+    out = aligned.reshape(-1, 3).clone()
+    out_conf = torch.zeros(n * h * w)
+    out[idx[reached]] = mean[reached]
+    out_conf[idx[reached]] = conf[reached]
+    out, out_conf = out.reshape(n, h, w, 3), out_conf.reshape(n, h, w)
+    if config.dense_stride > 1:
+        sigma = config.upsample_sigma_frac * 3.0 * scene_std(sfm.points)
+        out, out_conf = _fill_off_grid(aligned, out, out_conf, proc.reshape(n, h, w), config.dense_stride, sigma)
     colors = torch.full((n, h, w, 3), 0.5) if colors is None else colors
-    return Reconstruction(out.reshape(n, h, w, 3), torch.where(reached, conf, 0.0).reshape(n, h, w), sfm.cameras,
-                          colors, method="ggpt")
+    return Reconstruction(out, out_conf, sfm.cameras, colors, method="ggpt")
+
+
+def network_pixels(guidance_mask: Tensor, stride: int) -> Tensor:
+    """(N, H, W) bool: the pixels that go through the network, every ``stride``-th in x and y plus linked ones."""
+    n, h, w = guidance_mask.shape
+    grid = torch.zeros(h, w, dtype=torch.bool)
+    grid[::stride, ::stride] = True
+    return grid.expand(n, h, w) | guidance_mask
+
+
+def _fill_off_grid(aligned: Tensor, out: Tensor, conf: Tensor, proc: Tensor, stride: int,
+                   sigma: float) -> tuple[Tensor, Tensor]:
+    """Give the pixels that skipped the network the displacement and confidence of their grid neighbours.
+
+    Only grid pixels that a chunk reached vote; a pixel whose neighbours were mostly not reached
+    (vote share below 1/2) keeps the aligned prior.
+    """
+    out, conf = out.clone(), conf.clone()
+    for i in range(aligned.shape[0]):
+        grid_pts = aligned[i, ::stride, ::stride]
+        hit = (conf[i, ::stride, ::stride] > 0).float()[..., None]
+        delta = out[i, ::stride, ::stride] - grid_pts
+        vals = torch.cat([delta * hit, hit, conf[i, ::stride, ::stride, None] * hit], dim=-1)
+        up = joint_bilateral_upsample(vals, grid_pts, aligned[i], stride, sigma)
+        share = up[..., 3]
+        fill = ~proc[i] & (share > 0.5)
+        safe = share.clamp_min(1e-6)
+        out[i][fill] = aligned[i][fill] + (up[..., :3] / safe[..., None])[fill]
+        conf[i][fill] = (up[..., 4] / safe)[fill]
+    return out, conf
 
 
 @dataclass
