@@ -98,3 +98,27 @@ def test_evaluate_points_of_similarity_transformed_truth_is_perfect():
     assert m["auc5"] == pytest.approx(100) and m["auc10"] == pytest.approx(100)
     assert m["depth_rel"] < 1e-3 and m["depth_inlier_1.01"] == pytest.approx(100)
     assert m["pose_auc1"] == pytest.approx(100)
+
+
+def test_evaluate_sparse_of_similarity_transformed_truth():
+    from ggpt.eval.metrics import evaluate_sparse, first_observations
+
+    E = ring(2)
+    c = Cameras(E, torch.tensor([[50.0, 0, 24.5], [0, 50, 19.5], [0, 0, 1]]).repeat(2, 1, 1), 50, 40)
+    gt = GroundTruth(torch.rand(2, 40, 50) + 2, c)
+    pts_gt = gt.points()
+    sel_v = torch.tensor([0, 0, 1, 1, 0])
+    sel_px = torch.tensor([[3, 4], [10, 20], [30, 5], [49, 39], [25, 25]])
+    sim = Sim3(0.3, axis_angle_to_matrix(torch.tensor([0.3, 0.1, 0.0])), torch.tensor([1.0, 2.0, 3.0]))
+    truth = pts_gt[sel_v, sel_px[:, 1], sel_px[:, 0]]
+    pts = apply_sim3(sim.inverse(), truth)
+    pts[4] += 1.0  # one point 1 m (in the sparse frame; 0.3 m metric) off
+    # observations: every point seen at its pixel in its view, and once more elsewhere
+    obs_point = torch.arange(5).repeat(2)
+    obs_view = torch.cat([sel_v, 1 - sel_v])
+    obs_pixel = torch.cat([sel_px, torch.zeros(5, 2, dtype=torch.long)]).float()
+    view, pix = first_observations(obs_point, obs_view, obs_pixel, 5)
+    order_ok = view == torch.minimum(sel_v, 1 - sel_v)
+    assert order_ok.all()  # the lower view index comes first
+    m = evaluate_sparse(pts, sel_v, sel_px, gt, thresholds=(0.01,))
+    assert m["accuracy_1cm"] == pytest.approx(80.0)

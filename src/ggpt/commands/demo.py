@@ -6,8 +6,10 @@ import argparse
 from importlib import resources
 from pathlib import Path
 
-from ggpt.eval.metrics import evaluate_prior
-from ggpt.eval.table import markdown_table
+from ggpt.eval.metrics import evaluate_points, evaluate_sparse, first_observations
+from ggpt.eval.table import markdown_table, write_json
+
+DENSE_KEYS = ("auc5", "auc10", "depth_rel", "depth_inlier_1.03", "pose_auc1", "pose_auc5")
 
 
 def sample_dir() -> Path:
@@ -17,26 +19,40 @@ def sample_dir() -> Path:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="run the pipeline on the embedded sample scene and print measured metrics")
-    p.add_argument("--out", type=Path, default=Path("ggpt-demo"), help="output folder")
+    p.add_argument("--out", type=Path, default=Path("ggpt-demo"), help="output folder (default ./ggpt-demo)")
+    p.add_argument("--refine", default="baseline", choices=["prior", "baseline", "ggpt"], help="refiner")
+    p.add_argument("--checkpoint", default=None, help="GGPT weights for --refine ggpt")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from ggpt.io.scene import read_scene
+    from ggpt.pipeline import PipelineConfig, reconstruct, write_outputs
 
     root = sample_dir()
-    if not (root / "images").is_dir():
-        print("ggpt demo: the embedded sample scene is not built yet (it comes with the synthetic world, issue 3).")
-        print("Nothing was run and nothing was measured.")
-        return 0
     scene = read_scene(root)
     print(f"sample scene: {len(scene)} views at {scene.views.width}x{scene.views.height} from {root}")
-    rows = []
-    if scene.prior is not None and scene.gt is not None:
-        rows.append({"stage": "prior", **_keep(evaluate_prior(scene.prior, scene.gt))})
+    result = reconstruct(scene.views, scene.prior, PipelineConfig(refine=args.refine, checkpoint=args.checkpoint))
+    sfm, rec = result.sfm, result.reconstruction
+    rows = [
+        {"stage": "prior", **_dense(evaluate_points(scene.prior.points, scene.gt, scene.prior.cameras))},
+        {"stage": f"refined ({rec.method})", **_dense(evaluate_points(rec.points, scene.gt, rec.cameras))},
+    ]
+    print("\nDense point maps against ground truth (percent):")
     print(markdown_table(rows))
+    view, pix = first_observations(sfm.obs_point, sfm.obs_view, sfm.obs_pixel, len(sfm.points))
+    sparse = evaluate_sparse(sfm.points, view, pix, scene.gt)
+    cover = float(sfm.guidance_mask.float().mean() * 100)
+    print(f"\nX_s: {len(sfm.points)} points covering {cover:.1f} % of the pixels; accuracy@1cm "
+          f"{sparse['accuracy_1cm']:.1f} %, @5cm {sparse['accuracy_5cm']:.1f} %; BA "
+          f"{'converged' if sfm.ba_converged else 'failed (prior cameras kept)'}")
+    print("time: " + ", ".join(f"{k[5:-2]} {v:.1f} s" for k, v in result.timings.items()))
+    paths = write_outputs(result, scene.views, args.out)
+    write_json(args.out / "metrics.json", {"dense": rows, "sparse": sparse, "xs_pixel_coverage": cover,
+                                           "timings": result.timings})
+    print(f"\nwrote {', '.join(str(p) for p in paths.values())} and {args.out / 'metrics.json'}")
     return 0
 
 
-def _keep(m: dict) -> dict:
-    return {k: m[k] for k in ("auc5", "auc10", "depth_rel", "depth_inlier_1.03", "pose_auc5") if k in m}
+def _dense(m: dict) -> dict:
+    return {k: m[k] for k in DENSE_KEYS}

@@ -155,3 +155,49 @@ def evaluate_points(points: Tensor, gt: GroundTruth, cameras: Cameras | None = N
 def evaluate_prior(prior, gt: GroundTruth, taus: tuple[int, ...] = (5, 10)) -> dict[str, float | None]:
     """``evaluate_points`` for a ``Prior`` (its point maps and its cameras)."""
     return evaluate_points(prior.points, gt, prior.cameras, taus)
+
+
+def first_observations(obs_point: Tensor, obs_view: Tensor, obs_pixel: Tensor, num_points: int) -> tuple[Tensor, Tensor]:
+    """The first observation (view (M,), rounded pixel (M, 2) long) of each of ``num_points`` points."""
+    order = torch.argsort(obs_point * (obs_view.max() + 1 if obs_view.numel() else 1) + obs_view, stable=True)
+    op = obs_point[order]
+    first = torch.ones_like(op, dtype=torch.bool)
+    first[1:] = op[1:] != op[:-1]
+    idx = order[first]
+    view = torch.full((num_points,), -1, dtype=torch.long)
+    pix = torch.zeros(num_points, 2, dtype=torch.long)
+    view[obs_point[idx]] = obs_view[idx]
+    pix[obs_point[idx]] = obs_pixel[idx].round().long()
+    return view, pix
+
+
+def evaluate_sparse(points: Tensor, view: Tensor, pixel: Tensor, gt: GroundTruth,
+                    thresholds: tuple[float, ...] = (0.01, 0.05), max_gt_points: int = 400_000,
+                    seed: int = 0) -> dict[str, float]:
+    """Accuracy / completeness (percent) of a sparse cloud in an arbitrary similarity frame.
+
+    The cloud is aligned to the metric ground truth by robust Sim3 between each point and the
+    ground-truth point at its pixel (``view`` (M,), ``pixel`` (M, 2) long (x, y); view -1 = none),
+    then scored by nearest neighbours against the ground-truth cloud of all valid pixels.
+    Keys: ``accuracy_{t}cm``, ``completeness_{t}cm``, ``num_points``.
+    """
+    n, h, w = gt.depths.shape
+    ok = (view >= 0) & (pixel[:, 0] >= 0) & (pixel[:, 0] < w) & (pixel[:, 1] >= 0) & (pixel[:, 1] < h)
+    v, px = view.clamp_min(0), pixel
+    ok &= gt.valid[v, px[:, 1].clamp(0, h - 1), px[:, 0].clamp(0, w - 1)]
+    out: dict[str, float] = {"num_points": float(len(points))}
+    gt_pts = gt.points()
+    if int(ok.sum()) < 3:
+        return out | {f"{k}_{round(t * 100)}cm": 0.0 for t in thresholds for k in ("accuracy", "completeness")}
+    target = gt_pts[v[ok], px[ok, 1], px[ok, 0]]
+    sim = robust_sim3(points[ok], target)
+    aligned = apply_sim3(sim, points)
+    cloud = gt_pts[gt.valid]
+    if len(cloud) > max_gt_points:
+        g = torch.Generator().manual_seed(seed)
+        cloud = cloud[torch.randperm(len(cloud), generator=g)[:max_gt_points]]
+    for t in thresholds:
+        acc, comp = accuracy_completeness(aligned.numpy(), cloud.numpy(), t)
+        out[f"accuracy_{round(t * 100)}cm"] = acc
+        out[f"completeness_{round(t * 100)}cm"] = comp
+    return out

@@ -135,3 +135,41 @@ def read_prior_for(scene: Scene, path: str | Path) -> Prior:
         raise ValidationError(f"prior {path}: {len(prior)} maps of {prior.cameras.width}x{prior.cameras.height}; "
                               f"expected {len(scene.views)} of {scene.views.width}x{scene.views.height}")
     return prior
+
+
+def list_scene_dirs(root: str | Path, limit: int | None = None) -> list[Path]:
+    """Scene folders (those with an ``images/`` folder) under ``root``: itself, or its children, sorted."""
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"data folder {root} does not exist")
+    if (root / "images").is_dir():
+        return [root]
+    dirs = sorted(p for p in root.rglob("images") if p.is_dir())
+    scenes = [d.parent for d in dirs]
+    if not scenes:
+        raise ValidationError(f"data folder {root}: no scene folders (folders with images/) found")
+    return scenes[:limit] if limit else scenes
+
+
+def resize_scene(scene: Scene, width: int) -> Scene:
+    """The scene at another working width: images by area/cubic resampling, depth and prior
+    point maps by nearest neighbour (never mixing across discontinuities), intrinsics scaled."""
+    import cv2
+
+    from ggpt.io.images import working_size
+    from ggpt.types import Views
+
+    v = scene.views
+    w, h = working_size(v.width, v.height, width)
+    interp = cv2.INTER_AREA if w < v.width else cv2.INTER_CUBIC
+    imgs = np.stack([cv2.resize(im, (w, h), interpolation=interp) for im in v.images.numpy()]).clip(0, 1)
+    views = Views(torch.from_numpy(imgs), list(v.names), list(v.original_sizes))
+    ys = np.clip(((np.arange(h) + 0.5) * v.height / h).astype(int), 0, v.height - 1)
+    xs = np.clip(((np.arange(w) + 0.5) * v.width / w).astype(int), 0, v.width - 1)
+    gt = prior = None
+    if scene.gt is not None:
+        gt = GroundTruth(scene.gt.depths[:, ys][:, :, xs], scene.gt.cameras.scaled(w, h))
+    if scene.prior is not None:
+        p = scene.prior
+        prior = Prior(p.points[:, ys][:, :, xs], p.conf[:, ys][:, :, xs], p.cameras.scaled(w, h))
+    return Scene(views, gt, prior, scene.root)
