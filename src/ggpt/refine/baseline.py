@@ -49,6 +49,7 @@ class BaselineConfig:
     prior_weight: float = 0.05  # λ: weight of the zero residual ("keep the aligned prior")
     field: bool = True  # step 3 on / off
     query_stride: int = 2  # the field is evaluated every ``query_stride`` pixels, then upsampled (joint bilateral)
+    max_field_links: int = 30_000  # links per view the field uses (a random subset beyond that, for speed)
 
 
 def refine_baseline(prior: Prior, sfm: SfMResult, config: BaselineConfig = BaselineConfig(),
@@ -77,7 +78,11 @@ def refine_baseline(prior: Prior, sfm: SfMResult, config: BaselineConfig = Basel
         if config.field:
             st = config.query_stride
             coarse = out[i][::st, ::st]
-            delta, share = residual_field(coarse.reshape(-1, 3), out[i][m], g[i][m] - out[i][m], sigma, config)
+            src, dst = out[i][m], g[i][m]
+            if src.shape[0] > config.max_field_links:
+                keep = torch.randperm(src.shape[0], generator=torch.Generator().manual_seed(i))[:config.max_field_links]
+                src, dst = src[keep], dst[keep]
+            delta, share = residual_field(coarse.reshape(-1, 3), src, dst - src, sigma, config)
             fields = torch.cat([delta, share[:, None]], dim=1).reshape(*coarse.shape[:2], 4)
             fine = joint_bilateral_upsample(fields, coarse, out[i], st, sigma)
             out[i] = out[i] + fine[..., :3]

@@ -5,7 +5,7 @@ comes from the SfM stage (``ggpt.matching.match_views`` then ``ggpt.sfm.pipeline
 runs, otherwise from ``refine.synthetic_sfm`` (ground-truth points with noise; labelled
 ``xs_source: synthetic`` in the JSON). ``--xs`` forces one or the other.
 
-Cost: one ``refine_ggpt`` call on the first scene with the most views, in a fresh (spawned) process,
+Cost: one ``refine_ggpt`` call on the first scene with the most views, in a fresh Python process,
 so that its peak RSS (``resource.getrusage``) is GGPT's alone (it includes the interpreter and torch,
 about 0.3-0.5 GB). Without ``--checkpoint`` an untrained ``tiny`` network is timed (its weights do
 not change the cost).
@@ -14,8 +14,10 @@ not change the cost).
 from __future__ import annotations
 
 import argparse
+import json
 import logging
-import multiprocessing as mp
+import subprocess
+import sys
 import tempfile
 import time
 from dataclasses import asdict
@@ -91,41 +93,53 @@ def bench_scene(scene: Scene, sfm: SfMResult, source: str, checkpoint: str | Non
     return row
 
 
-def _timing_worker(payload: str, checkpoint: str | None, model: str, config: dict, queue) -> None:
+def _timing_main(payload: str) -> None:
+    """Entry of the timing process: one ``refine_ggpt`` call; prints time and peak RSS as JSON."""
     import resource
 
     from ggpt.refine.patches import PatchConfig
 
     data = torch.load(payload, weights_only=False)
-    if checkpoint:
+    if data["checkpoint"]:
         from ggpt.model.checkpoint import load_checkpoint
 
-        net = load_checkpoint(checkpoint)
+        net = load_checkpoint(data["checkpoint"])
     else:
         from ggpt.model.ggpt_net import GGPTNet
 
-        net = GGPTNet(model).eval()
+        net = GGPTNet(data["model"]).eval()
+    config = data["config"]
     cfg = GGPTRefineConfig(**{**config, "patches": PatchConfig(**config["patches"])})
+    seen = {"chunks": 0, "points": 0}
+
+    def counted(coords, is_guidance, link, has_link, offsets):
+        seen["chunks"] += offsets.numel()
+        seen["points"] += coords.shape[0]
+        return net(coords, is_guidance, link, has_link, offsets)
+
+    before = resource.getrusage(resource.RUSAGE_SELF)
     t = time.perf_counter()
-    refine_ggpt(data["prior"], data["sfm"], net, cfg)
+    refine_ggpt(data["prior"], data["sfm"], counted, cfg)
     elapsed = time.perf_counter() - t
-    queue.put({"ggpt_time_s": elapsed, "ggpt_peak_mem_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6})
+    after = resource.getrusage(resource.RUSAGE_SELF)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    print(json.dumps({"ggpt_time_s": elapsed, "ggpt_cpu_s": cpu, "ggpt_peak_mem_gb": after.ru_maxrss / 1e6,
+                      "ggpt_chunks": seen["chunks"], "ggpt_network_points": seen["points"],
+                      "torch_threads": torch.get_num_threads()}))
 
 
 def time_ggpt(scene: Scene, sfm: SfMResult, checkpoint: str | None, model: str = "tiny",
               config: GGPTRefineConfig = GGPTRefineConfig()) -> dict:
-    """Wall time and peak RSS (GB) of one ``refine_ggpt`` call, in a spawned process."""
-    ctx = mp.get_context("spawn")
+    """Wall time and peak RSS (GB) of one ``refine_ggpt`` call, in a fresh Python process."""
     with tempfile.TemporaryDirectory() as tmp:
         payload = str(Path(tmp) / "scene.pt")
-        torch.save({"prior": scene.prior, "sfm": sfm}, payload)
-        queue = ctx.Queue()
-        proc = ctx.Process(target=_timing_worker, args=(payload, checkpoint, model, asdict(config), queue))
-        proc.start()
-        proc.join()
-        if proc.exitcode != 0:
-            raise RuntimeError(f"bench refine: the GGPT timing process failed with exit code {proc.exitcode}")
-        out = queue.get()
+        torch.save({"prior": scene.prior, "sfm": sfm, "checkpoint": checkpoint, "model": model,
+                    "config": asdict(config)}, payload)
+        code = "import sys; from ggpt.refine.bench import _timing_main; _timing_main(sys.argv[1])"
+        proc = subprocess.run([sys.executable, "-c", code, payload], capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"bench refine: the GGPT timing process failed ({proc.returncode}): {proc.stderr[-2000:]}")
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
     out.update(timing_scene=Path(scene.root).name, timing_views=len(scene),
                timing_model=checkpoint or f"{model} (untrained)", dense_stride=config.dense_stride)
     return out
