@@ -190,7 +190,7 @@ def run_bench(args) -> int:
     rows["dlt_vs_pycolmap"] = compare_dlt_with_pycolmap(*synthetic_tracks(args.dlt_points),
                                                          colmap_points=args.colmap_points)
     if args.data:
-        rows.update(bench_scenes(args.data, cfg))
+        rows.update(bench_scenes(args.data, cfg, args.width))
     print(markdown_table(rows))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
@@ -198,15 +198,19 @@ def run_bench(args) -> int:
     return 0
 
 
-def bench_scenes(root: str | Path, config) -> dict[str, dict[str, float]]:
-    """run_sfm on every scene folder under ``root`` (prior.npz and ground truth required), with the matcher."""
+def bench_scenes(root: str | Path, config, width: int = 518) -> dict[str, dict[str, float]]:
+    """run_sfm on ``root`` or every scene folder under it (prior.npz and ground truth required), with the matcher."""
     from ggpt.io.scene import read_scene
     from ggpt.matching import match_views
     from ggpt.sfm.pipeline import run_sfm
 
     rows = {}
-    for path in sorted(p for p in Path(root).iterdir() if (p / "images").is_dir()):
-        scene = read_scene(path)
+    root = Path(root)
+    paths = [root] if (root / "images").is_dir() else sorted(p for p in root.iterdir() if (p / "images").is_dir())
+    if not paths:
+        raise FileNotFoundError(f"{root}: no scene folders (a folder with images/) found")
+    for path in paths:
+        scene = read_scene(path, target_width=width)
         if scene.prior is None or scene.gt is None:
             log.warning("%s: no prior.npz or no ground truth; skipped", path)
             continue
@@ -229,5 +233,6 @@ def register_bench(sub) -> None:
     p.add_argument("--dlt-points", type=int, default=20000, help="tracks for the DLT comparison")
     p.add_argument("--colmap-points", type=int, default=2000, help="of which pycolmap triangulates this many")
     p.add_argument("--loss-scale", type=float, default=1.0, help="Cauchy scale of BA in pixels")
+    p.add_argument("--width", type=int, default=518, help="working width of the scenes (the prior's)")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     p.set_defaults(func=run_bench)

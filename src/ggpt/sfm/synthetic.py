@@ -71,10 +71,13 @@ def wall_points(cameras: Cameras) -> Tensor:
 
 
 def texture(points: Tensor) -> Tensor:
-    """(..., 3) RGB in [0, 1]: a 0.25 m checkerboard times smooth colour waves, with corners for Harris."""
-    checker = (torch.floor(points / 0.25).sum(-1) % 2)[..., None]
+    """(..., 3) RGB in [0, 1]: 0.25 m cells of random colour (no repeating pattern a matcher could alias
+    on) times smooth colour waves; the cell corners give Harris something to find."""
+    cell = torch.floor(points / 0.25)
+    seeds = torch.tensor([[12.9898, 78.233, 37.719], [39.346, 11.135, 83.155], [73.156, 52.235, 9.151]])
+    colour = torch.frac(torch.sin(cell @ seeds.T) * 43758.5453).abs()  # a hash of the cell, per channel
     waves = 0.5 + 0.5 * torch.sin(points @ torch.tensor([[3.0, 1.0, 2.0], [1.0, 4.0, 1.5], [2.0, 1.0, 3.5]]))
-    return (0.25 + 0.5 * checker) * (0.4 + 0.6 * waves)
+    return (0.15 + 0.7 * colour) * (0.6 + 0.4 * waves)
 
 
 def exact_matches(points: Tensor, cameras: Cameras, noise_px: float = 0.0, seed: int = 0) -> Matches:

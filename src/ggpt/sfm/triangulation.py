@@ -237,8 +237,9 @@ def filter_points(points: Tensor, pixels: Tensor, visible: Tensor, anchor_view: 
     F = fundamental_matrices(cameras) if F is None else F
     proj, centres = cameras.proj, cameras.centers
     keep = torch.zeros(len(points), dtype=torch.bool, device=points.device)
-    for a in range(0, len(points), config.chunk_size):
-        b = min(a + config.chunk_size, len(points))
+    chunk = max(1, min(config.chunk_size, (1 << 26) // visible.shape[1] ** 2))  # the angle test is (B, N, N)
+    for a in range(0, len(points), chunk):
+        b = min(a + chunk, len(points))
         X, pix, vis = points[a:b], pixels[a:b], visible[a:b]
         finite = torch.isfinite(X).all(1)
         X = torch.where(finite[:, None], X, torch.zeros_like(X))
