@@ -40,6 +40,7 @@ def test_bench_scenes_reports_ba_against_ground_truth(tmp_path):
     row = rows["s1"]
     # the matcher's accuracy is not this room's to test: the row has to be complete and finite
     assert row["num_points"] > 1000 and row["guided_fraction"] > 0.1
-    assert {"time_match_s", "time_ba_s", "time_dlt_s", "ba_rel_rot_deg", "prior_rel_rot_deg", "ba_centre"} <= set(row)
+    assert {"time_match_s", "time_ba_s", "time_dlt_s", "ba_rel_rot_deg", "prior_rel_rot_deg", "ba_centre",
+            "xs_median_err_m", "xs_within_1cm"} <= set(row)
     assert all(v == v for v in row.values())  # no NaN
     json.dumps(rows)

@@ -167,6 +167,23 @@ def bench_ba_synthetic(num_views: int = 8, width: int = 518, height: int = 388, 
     return out
 
 
+def guidance_accuracy(res, gt) -> dict[str, float]:
+    """Errors of the guidance maps (X_s at its linked pixels) against ground truth, in metres.
+
+    X_s lives in the prior's frame; it is brought to the ground truth's by the similarity that
+    maps the BA camera centres onto the true ones (Umeyama).
+    """
+    from ggpt.geometry import apply_sim3, umeyama
+
+    linked = res.guidance_mask & gt.valid
+    if not linked.any() or len(res.cameras) < 3:
+        return {"xs_median_err_m": float("nan"), "xs_within_1cm": 0.0, "xs_within_5cm": 0.0}
+    sim = umeyama(res.cameras.centers, gt.cameras.centers)
+    err = (apply_sim3(sim, res.guidance[linked].double()) - gt.points()[linked].double()).norm(dim=1)
+    return {"xs_median_err_m": float(err.median()), "xs_within_1cm": float((err < 0.01).double().mean()),
+            "xs_within_5cm": float((err < 0.05).double().mean())}
+
+
 def markdown_table(rows: dict[str, dict[str, float]]) -> str:
     """Rows of name -> {metric: value} as a markdown table."""
     keys = sorted({k for r in rows.values() for k in r})
@@ -222,6 +239,7 @@ def bench_scenes(root: str | Path, config, width: int = 518) -> dict[str, dict[s
                "num_points": len(res.points), "guided_fraction": float(res.guidance_mask.float().mean())}
         row.update({f"prior_{k}": v for k, v in camera_errors(scene.prior.cameras, scene.gt.cameras).items()})
         row.update({f"ba_{k}": v for k, v in camera_errors(res.cameras, scene.gt.cameras).items()})
+        row.update(guidance_accuracy(res, scene.gt))
         rows[path.name] = row
     return rows
 
