@@ -5,9 +5,17 @@ error; only the cameras go on to the next stage. The gauge is fixed by two camer
 (COLMAP's TWO_CAMS_FROM_WORLD: one pose fully, one translation coordinate of a second), so the
 result stays in the prior's frame, next to the cameras of views left out of BA.
 
-pycolmap 3.12 and 4.x differ in three places, handled by the shims below: the Ceres options
+The Cauchy scale is in pixels: COLMAP's residuals are pixel reprojection errors, and Ceres'
+CauchyLoss(a) = a² log(1 + r²/a²) down-weights residuals beyond a. With a = 1 px (the default)
+the BA on 8 synthetic views (0.5 px noise, 1° / 5 cm start) converges in 12 iterations to 0.02°
+relative rotation error, with or without 10 % gross outliers; a = 0.1 px (the official code's
+number, which only makes sense in another unit, e.g. normalised coordinates) treats most inliers
+as outliers, runs into the 100-iteration limit (7x the time) and ends 3x less accurate.
+
+pycolmap 3.12 and 4.x differ in two places, handled by the shims below: the Ceres options
 (loss, solver) moved from ``BundleAdjustmentOptions`` to ``BundleAdjustmentOptions.ceres``, and
 ``BundleAdjuster.solve()`` returns a ``BundleAdjustmentSummary`` wrapping the Ceres summary.
+(``Image.cam_from_world`` became a method; ``ggpt.io.colmap.cam_from_world`` handles that.)
 """
 
 from __future__ import annotations
@@ -34,7 +42,7 @@ class BAConfig:
     shared_camera: bool = True  # one intrinsics for all views (False: one camera per view)
     refine_focal: bool = True
     refine_principal_point: bool = False
-    loss_scale_px: float = 1.0  # Cauchy scale in pixels of reprojection error (L_r); see report
+    loss_scale_px: float = 1.0  # Cauchy scale of L_r, in pixels of reprojection error (module docstring)
     function_tolerance: float = 1e-6  # 16 s -> 3 s on 8 views x 2048 anchors, same final cost
     max_iterations: int = 100
     min_tracks: int = 32  # fewer tracks than this: BA is not attempted
@@ -151,7 +159,7 @@ def bundle_adjust(cameras: Cameras, points: Tensor, tracks: Tracks, views: list[
 
     views = list(range(len(cameras))) if views is None else sorted(views)
     if len(views) < 2:
-        return BAResult(cameras, False, message=f"BA needs >= 2 views, got {len(views)}")
+        return _failed(cameras, f"BA needs >= 2 views, got {len(views)}", 0, 0)
     t0 = time.perf_counter()
     rec, ids = build_reconstruction(cameras, views, points, tracks, config)
     t_build = time.perf_counter() - t0

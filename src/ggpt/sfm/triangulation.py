@@ -3,9 +3,17 @@
 The fast path solves the inhomogeneous DLT (X̃ = [X, 1]) in normalised image coordinates
 (K^-1 applied) through its 3x3 normal equations, in closed form: the 4x4 Σ AᵀA of every track
 is one matrix product of per-observation features [x² + y², -x, -y, 1] with per-view bases,
-and the 3x3 system is solved by its adjugate. No batched LAPACK on tiny matrices (which is slow
-on CPUs); everything is elementwise or one GEMM, so it runs as fast on CUDA as tensors allow.
+and the 3x3 system is solved by its adjugate, followed by one step of iterative refinement that
+recovers the digits float32 normal equations lose. No batched LAPACK on tiny matrices (which is
+slow on CPUs); everything is elementwise or a GEMM, on whatever device the tensors are.
 The smallest eigenvector of Σ AᵀA (``eigh``) is the slow reference twin in the tests.
+
+The triangulation-angle filter keeps a point when the *largest* angle between the rays of any
+two of its observing views reaches 3°. The paper says "maximal triangulation angle below 3°"
+(Sec. 4) and "minimal triangulation angle below 3°" (Supp. C.1); the reading that makes both
+agree is COLMAP's: a point needs at least one well-separated pair of views. Requiring every pair
+to be 3° apart would drop nearly all points seen by neighbouring frames of a video, whose depth is
+still fixed by the wide pairs.
 """
 
 from __future__ import annotations
@@ -15,7 +23,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from ggpt.types import Cameras
+from ggpt.types import Cameras, ValidationError
 
 # upper triangle of a symmetric 4x4, row-major: (0,0) (0,1) (0,2) (0,3) (1,1) (1,2) (1,3) (2,2) (2,3) (3,3)
 _TRIU_R, _TRIU_C = torch.triu_indices(4, 4)
@@ -42,7 +50,7 @@ def decompose_projection(proj: Tensor) -> tuple[Tensor, Tensor]:
     """
     M = proj[:, :, :3]
     flip = torch.flip(torch.eye(3, dtype=proj.dtype, device=proj.device), [0])
-    q, r = torch.linalg.qr((flip @ M).transpose(1, 2))  # RQ decomposition of M via QR of (J M)^T
+    _, r = torch.linalg.qr((flip @ M).transpose(1, 2))  # RQ decomposition of M via QR of (J M)^T
     K = flip @ r.transpose(1, 2) @ flip
     signs = torch.sign(torch.diagonal(K, dim1=1, dim2=2))
     signs = torch.where(signs == 0, torch.ones_like(signs), signs)
@@ -78,7 +86,7 @@ def triangulate_dlt(tracks: Tensor, visible: Tensor, proj: Tensor, chunk_size: i
     """
     m, n, _ = tracks.shape
     if visible.shape != (m, n) or proj.shape != (n, 3, 4):
-        raise ValueError(f"triangulate_dlt: expected tracks (M, N, 2), visible (M, N), proj (N, 3, 4); got "
+        raise ValidationError(f"triangulate_dlt: expected tracks (M, N, 2), visible (M, N), proj (N, 3, 4); got "
                          f"{tuple(tracks.shape)}, {tuple(visible.shape)}, {tuple(proj.shape)}")
     K, E = decompose_projection(proj.double())  # the per-view set-up is tiny: always in float64
     c, s = _world_normaliser(E)
