@@ -53,6 +53,9 @@ def test_identity_network_returns_the_aligned_prior(toy):
     assert len(calls) >= 1 and rec.method == "ggpt"
     assert torch.allclose(rec.points, aligned, atol=1e-5)
     assert ((rec.conf == 2.0) | (rec.conf == 0.0)).all() and (rec.conf == 2.0).any()
+    calls.clear()
+    rec = refine_ggpt(prior, sfm, _identity_net(calls), GGPTRefineConfig(patches=cfg, max_guidance=60))
+    assert not calls and torch.equal(rec.points, aligned) and (rec.conf == 0).all()  # 60 < min_guidance: no chunk
 
 
 def test_link_network_moves_linked_points_and_unreached_points_keep_the_prior(make_gt, make_sfm, make_prior):
@@ -111,8 +114,8 @@ def test_dense_stride_gives_off_grid_pixels_their_neighbours_displacement(make_g
 
     cfg = GGPTRefineConfig(patches=PatchConfig(min_guidance=50, half_width_frac=1.0), dense_stride=2)
     rec = refine_ggpt(prior, sfm, shift_net, cfg)
-    proc = network_pixels(keep, 2)
-    assert 0 < max(seen) <= int(proc.sum()) < proc.numel() // 2
+    proc = network_pixels(*keep.shape, 2)
+    assert 0 < max(seen) <= int(proc.sum()) == proc.numel() // 4
     aligned = apply_sim3(align_prior_to_sfm(prior.points, sfm), prior.points)
     d = rec.points - aligned
     reached = rec.conf > 0

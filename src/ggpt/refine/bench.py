@@ -141,12 +141,13 @@ def time_ggpt(scene: Scene, sfm: SfMResult, checkpoint: str | None, model: str =
         raise RuntimeError(f"bench refine: the GGPT timing process failed ({proc.returncode}): {proc.stderr[-2000:]}")
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     out.update(timing_scene=Path(scene.root).name, timing_views=len(scene),
-               timing_model=checkpoint or f"{model} (untrained)", dense_stride=config.dense_stride)
+               timing_model=checkpoint or f"{model} (untrained)", dense_stride=config.dense_stride,
+               max_guidance=config.max_guidance)
     return out
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = GGPTRefineConfig(dense_stride=args.dense_stride)
+    cfg = GGPTRefineConfig(dense_stride=args.dense_stride, max_guidance=args.max_guidance or None)
     rows, timing_case = [], None
     for root in list_scenes(args.data, args.limit):
         scene = read_scene(root)
@@ -176,8 +177,9 @@ def run(args: argparse.Namespace) -> int:
     print(markdown_table(table_rows, [c for c in COLUMNS if any(c in r for r in table_rows)]))
     if not args.no_timing:
         print(f"\nGGPT cost on {result['timing_scene']} ({result['timing_views']} views, {result['timing_model']}, "
-              f"dense stride {result['dense_stride']}): {result['ggpt_time_s']:.1f} s, "
-              f"peak RSS {result['ggpt_peak_mem_gb']:.2f} GB")
+              f"dense stride {result['dense_stride']}, max guidance {result['max_guidance']}): "
+              f"{result['ggpt_time_s']:.1f} s wall, {result['ggpt_cpu_s']:.1f} s CPU, {result['ggpt_chunks']} chunks, "
+              f"{result['ggpt_network_points']} points through the network, peak RSS {result['ggpt_peak_mem_gb']:.2f} GB")
     return 0
 
 
@@ -189,7 +191,10 @@ def register_bench(sub) -> None:
     p.add_argument("--limit", type=int, default=None, help="at most this many scenes")
     p.add_argument("--xs", default="auto", choices=["auto", "sfm", "synthetic"],
                    help="X_s from the SfM stage, the synthetic stand-in, or SfM with synthetic fallback")
-    p.add_argument("--dense-stride", type=int, default=1, help="GGPT: every s-th pixel through the network (1 = all)")
+    p.add_argument("--dense-stride", type=int, default=4,
+                   help="GGPT: every s-th pixel in x and y through the network (1 = all, the paper; 4 fits a CPU)")
+    p.add_argument("--max-guidance", type=int, default=50_000,
+                   help="GGPT: at most this many X_s points through the network (0 = all, the paper)")
     p.add_argument("--timing-model", default="tiny", help="untrained GGPTNet config timed without --checkpoint")
     p.add_argument("--no-timing", action="store_true", help="skip the GGPT time / memory measurement")
     p.set_defaults(func=run)

@@ -5,6 +5,11 @@ each chunk to the unit cube, run the network on batches of chunks, de-normalise,
 predictions of every dense point over the chunks that hold it, and keep the aligned prior where no
 chunk reached.
 
+Two CPU economies, off by default (the paper's setting): ``dense_stride`` s > 1 sends only every
+s-th pixel in x and y through the network and gives the others the displacement of their grid
+neighbours (bilinear in the image times a 3D proximity weight, so it does not cross depth edges);
+``max_guidance`` sends a random subset of X_s. ``ggpt bench refine`` times with s = 4 and 50k.
+
 The network is any callable ``net(coords, is_guidance, link, has_link, offsets) -> (x_hat, conf)``
 on the concatenated points of B chunks (coords (P, 3) in each chunk's unit cube, offsets (B,)
 cumulative counts); x_hat (P, 3) is in the same unit cubes, conf (P,) >= 1.
@@ -36,8 +41,9 @@ class GGPTRefineConfig:
     max_batch_points: int = 400_000  # points per network call (several small chunks share a call)
     max_batch_chunks: int = 24  # chunks per network call (the paper's training batch)
     dense_stride: int = 1  # 1: every pixel goes through the network (the paper); s > 1: only every s-th pixel
-    #   in x and y plus all linked pixels, the others get the displacement of their grid neighbours
-    #   (joint bilateral in 3D, see ``upsample``), a CPU economy
+    #   in x and y, the others get the displacement of their grid neighbours (joint bilateral in 3D,
+    #   see ``upsample``), a CPU economy
+    max_guidance: int | None = None  # None: all of X_s (the paper); else a random subset of this size, a CPU economy
     upsample_sigma_frac: float = 0.02  # 3D range σ of that upsampling, as a fraction of R = 3 std(X_s)
     seed: int = 0  # anchor sampling
     device: str = "cpu"
@@ -131,14 +137,17 @@ def refine_ggpt(prior: Prior, sfm: SfMResult, net: Net, config: GGPTRefineConfig
     """
     n, h, w, _ = prior.points.shape
     aligned = apply_sim3(align_prior_to_sfm(prior.points, sfm), prior.points)
-    proc = network_pixels(sfm.guidance_mask, config.dense_stride).reshape(-1)
+    proc = network_pixels(n, h, w, config.dense_stride).reshape(-1)
     idx = proc.nonzero()[:, 0]
     dense = aligned.reshape(-1, 3)[idx]
     links = sfm.guidance.reshape(-1, 3)[idx]
     has_link = sfm.guidance_mask.reshape(-1)[idx]
     gen = torch.Generator().manual_seed(config.seed)
-    chunks, _ = inference_chunks(dense, sfm.points, config.patches, gen)
-    preds, confs = run_chunks(net, chunks, dense, links, has_link, sfm.points, config)
+    guide = sfm.points
+    if config.max_guidance is not None and guide.shape[0] > config.max_guidance:
+        guide = guide[torch.randperm(guide.shape[0], generator=gen)[:config.max_guidance]]
+    chunks, _ = inference_chunks(dense, guide, config.patches, gen)
+    preds, confs = run_chunks(net, chunks, dense, links, has_link, guide, config)
     mean, conf, count = average_overlaps(dense.shape[0], chunks, preds, confs)
     reached = count > 0
     out = aligned.reshape(-1, 3).clone()
@@ -153,12 +162,11 @@ def refine_ggpt(prior: Prior, sfm: SfMResult, net: Net, config: GGPTRefineConfig
     return Reconstruction(out, out_conf, sfm.cameras, colors, method="ggpt")
 
 
-def network_pixels(guidance_mask: Tensor, stride: int) -> Tensor:
-    """(N, H, W) bool: the pixels that go through the network, every ``stride``-th in x and y plus linked ones."""
-    n, h, w = guidance_mask.shape
+def network_pixels(n: int, h: int, w: int, stride: int) -> Tensor:
+    """(N, H, W) bool: the pixels that go through the network, every ``stride``-th in x and y."""
     grid = torch.zeros(h, w, dtype=torch.bool)
     grid[::stride, ::stride] = True
-    return grid.expand(n, h, w) | guidance_mask
+    return grid.expand(n, h, w).clone()
 
 
 def _fill_off_grid(aligned: Tensor, out: Tensor, conf: Tensor, proc: Tensor, stride: int,
