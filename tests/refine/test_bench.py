@@ -38,3 +38,15 @@ def test_scene_sfm_synthetic_label(data_dir):
     assert source == "synthetic" and sfm.points.shape[0] > 0 and sfm.guidance_mask.any()
     with pytest.raises(ValueError, match="--xs"):
         scene_sfm(read_scene(data_dir / "s0"), "colmap")
+
+
+def test_first_views_keeps_the_points_those_views_observe(data_dir):
+    from ggpt.refine.bench import first_views
+
+    scene = read_scene(data_dir / "s0")
+    sfm, _ = scene_sfm(scene, "synthetic")
+    sub_scene, sub = first_views(scene, sfm, 1)
+    assert len(sub_scene) == 1 and len(sub.cameras) == 1 and sub.guidance.shape[0] == 1
+    seen = torch.unique(sfm.obs_point[sfm.obs_view == 0])
+    assert torch.equal(sub.points, sfm.points[seen])
+    assert (sub.obs_view == 0).all() and torch.equal(sub.points[sub.obs_point], sfm.points[sfm.obs_point[sfm.obs_view == 0]])

@@ -5,7 +5,8 @@ comes from the SfM stage (``ggpt.matching.match_views`` then ``ggpt.sfm.pipeline
 runs, otherwise from ``refine.synthetic_sfm`` (ground-truth points with noise; labelled
 ``xs_source: synthetic`` in the JSON). ``--xs`` forces one or the other.
 
-Cost: one ``refine_ggpt`` call on the first scene with the most views, in a fresh Python process,
+Cost: one ``refine_ggpt`` call on the first ``--timing-views`` (8) views of the first scene with the
+most views, in a fresh Python process,
 so that its peak RSS (``resource.getrusage``) is GGPT's alone (it includes the interpreter and torch,
 about 0.3-0.5 GB). Without ``--checkpoint`` an untrained ``tiny`` network is timed (its weights do
 not change the cost).
@@ -93,6 +94,21 @@ def bench_scene(scene: Scene, sfm: SfMResult, source: str, checkpoint: str | Non
     return row
 
 
+def first_views(scene: Scene, sfm: SfMResult, k: int) -> tuple[Scene, SfMResult]:
+    """The scene and SfM result restricted to the first ``k`` views (X_s: points observed in them)."""
+    if k >= len(scene):
+        return scene, sfm
+    idx = list(range(k))
+    keep_obs = sfm.obs_view < k
+    used = torch.zeros(sfm.points.shape[0], dtype=torch.bool)
+    used[sfm.obs_point[keep_obs]] = True
+    remap = torch.cumsum(used.long(), 0) - 1
+    sub = SfMResult(sfm.cameras.subset(idx), sfm.points[used], sfm.colors[used], remap[sfm.obs_point[keep_obs]],
+                    sfm.obs_view[keep_obs], sfm.obs_pixel[keep_obs], sfm.guidance[:k], sfm.guidance_mask[:k])
+    return Scene(scene.views.subset(idx), scene.gt.subset(idx) if scene.gt else None, scene.prior.subset(idx),
+                 scene.root), sub
+
+
 def _timing_main(payload: str) -> None:
     """Entry of the timing process: one ``refine_ggpt`` call; prints time and peak RSS as JSON."""
     import resource
@@ -171,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
     result = {"bench": "refine", "data": str(args.data), "xs_source": sources[0] if len(sources) == 1 else "mixed",
               "num_scenes": len(rows), **mean, "scenes": rows}
     if not args.no_timing:
-        result.update(time_ggpt(*timing_case, args.checkpoint, args.timing_model, cfg))
+        result.update(time_ggpt(*first_views(*timing_case, args.timing_views), args.checkpoint, args.timing_model, cfg))
     write_json(args.json, result)
     table_rows = rows + [{"scene": "mean", **mean}]
     print(markdown_table(table_rows, [c for c in COLUMNS if any(c in r for r in table_rows)]))
@@ -196,5 +212,6 @@ def register_bench(sub) -> None:
     p.add_argument("--max-guidance", type=int, default=50_000,
                    help="GGPT: at most this many X_s points through the network (0 = all, the paper)")
     p.add_argument("--timing-model", default="tiny", help="untrained GGPTNet config timed without --checkpoint")
+    p.add_argument("--timing-views", type=int, default=8, help="views of the timed scene (its first K)")
     p.add_argument("--no-timing", action="store_true", help="skip the GGPT time / memory measurement")
     p.set_defaults(func=run)
