@@ -112,12 +112,13 @@ def submanifold_conv3d(feat: Tensor, nmap: NeighbourMap, weight: Tensor, bias: T
     else:
         rows = feat.new_zeros(nmap.num_rows, feat.shape[1]).scatter_reduce_(
             0, nmap.point_voxel[:, None].expand_as(feat), feat, "mean", include_self=False)
-    out = rows @ weight[_CENTRE]
+    per_offset = weight.unbind(0)  # one backward node for all 27 slices
+    out = rows @ per_offset[_CENTRE]
     for k in range(27):
         lo, hi = nmap.splits[k], nmap.splits[k + 1]
         if k == _CENTRE or lo == hi:
             continue
-        out.index_add_(0, nmap.out_rows[lo:hi], rows[nmap.in_rows[lo:hi]] @ weight[k])
+        out.index_add_(0, nmap.out_rows[lo:hi], rows[nmap.in_rows[lo:hi]] @ per_offset[k])
     if bias is not None:
         out = out + bias
     return out if nmap.point_voxel is None else out[nmap.point_voxel]
