@@ -11,6 +11,7 @@ from ggpt.sfm.triangulation import (
     epipolar_errors,
     filter_points,
     fundamental_matrices,
+    has_triangulation_angle,
     max_triangulation_angle,
     triangulate_dlt,
 )
@@ -99,6 +100,19 @@ def test_max_triangulation_angle_matches_a_loop():
                     best = max(best, math.degrees(math.acos(max(-1.0, min(1.0, cos)))))
         assert got[m] == pytest.approx(best, abs=1e-3)
     assert got[2] == pytest.approx(45.0, abs=1e-3)
+
+
+def test_angle_test_agrees_with_the_pairwise_maximum():
+    g = torch.Generator().manual_seed(0)
+    centres = torch.randn(6, 3, generator=g) * 0.3
+    X = torch.randn(3000, 3, generator=g) * torch.tensor([1.0, 1.0, 3.0]) + torch.tensor([0.0, 0.0, 6.0])
+    visible = torch.rand(3000, 6, generator=g) < 0.5
+    anchor = torch.randint(0, 6, (3000,), generator=g)
+    visible[torch.arange(3000), anchor] = True
+    for deg in [1.0, 3.0, 6.0]:
+        expect = max_triangulation_angle(X, visible, centres) >= deg
+        assert 0 < expect.sum() < len(expect)
+        assert torch.equal(has_triangulation_angle(X, visible, centres, anchor, deg), expect)
 
 
 def test_epipolar_errors_zero_for_exact_and_known_for_offset():

@@ -18,6 +18,7 @@ still fixed by the wide pairs.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -191,6 +192,28 @@ def max_triangulation_angle(points: Tensor, visible: Tensor, centres: Tensor) ->
     return torch.rad2deg(torch.arccos(cos.amin((1, 2)).clamp(-1.0, 1.0)))
 
 
+def has_triangulation_angle(points: Tensor, visible: Tensor, centres: Tensor, anchor_view: Tensor,
+                            min_deg: float) -> Tensor:
+    """(M,) bool: ``max_triangulation_angle(...) >= min_deg``, mostly in O(N) instead of O(N²).
+
+    On the sphere of ray directions, any pair's angle is at most twice the largest angle to the
+    anchor's ray. So a ray at least ``min_deg`` from the anchor's decides "yes", all rays within
+    ``min_deg / 2`` of it decide "no", and only the points in between get the pairwise test.
+
+    Args:
+        points: (M, 3); visible: (M, N) (the anchor view visible); centres: (N, 3); anchor_view: (M,).
+    """
+    rays = points[:, None, :] - centres[None].to(points.dtype)
+    rays = rays / rays.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    anchor = rays[torch.arange(len(points), device=points.device), anchor_view]
+    cos = torch.where(visible, (rays * anchor[:, None, :]).sum(-1), torch.ones_like(rays[..., 0])).amin(1)
+    keep = cos <= math.cos(math.radians(min_deg))
+    unsure = torch.nonzero(~keep & (cos <= math.cos(math.radians(min_deg / 2))))[:, 0]
+    if len(unsure):
+        keep[unsure] = max_triangulation_angle(points[unsure], visible[unsure], centres) >= min_deg
+    return keep
+
+
 def fundamental_matrices(cameras: Cameras) -> Tensor:
     """(N, N, 3, 3) F[i, k] with x_kᵀ F[i, k] x_i = 0; zero for two cameras with the same centre."""
     from ggpt.geometry.camera import relative_pose
@@ -254,7 +277,7 @@ def filter_points(points: Tensor, pixels: Tensor, visible: Tensor, anchor_view: 
         err, z = reprojection_errors(X, pix, vis, proj)
         in_front = ((z > 0) | ~vis).all(1)
         reproj = err.amax(1) <= config.max_reproj_px
-        angle = max_triangulation_angle(X, vis, centres) >= config.min_angle_deg
+        angle = has_triangulation_angle(X, vis, centres, anchor_view[a:b], config.min_angle_deg)
         epi = epipolar_errors(pix, vis, anchor_view[a:b], F).amax(1) <= config.max_epipolar_px
         keep[a:b] = finite & in_front & reproj & angle & epi
     return keep
