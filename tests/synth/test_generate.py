@@ -1,6 +1,5 @@
 """A rendered sequence written as a scene folder and read back through ggpt.io."""
 
-import numpy as np
 import torch
 
 from ggpt.io.prior import read_prior

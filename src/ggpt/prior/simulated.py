@@ -83,8 +83,8 @@ class SimulatedProfile:
 
 PROFILES: dict[str, SimulatedProfile] = {
     # calibrated on the indoor 8-view benchmark split to VGGT's point AUC@5/10 on ScanNet++ / ETH3D
-    "vggt": SimulatedProfile(rotation_deg=0.75, translation=0.013, focal=0.013, depth_scale=0.013, distortion=0.02,
-                             detail_px=1.7, edge_px=5.5, noise=0.0035, difficulty=0.6, tail_dof=2.5),
+    "vggt": SimulatedProfile(rotation_deg=1.45, translation=0.024, focal=0.0145, depth_scale=0.0145, distortion=0.018,
+                             detail_px=1.2, edge_px=5.5, noise=0.0024, difficulty=0.3, tail_dof=2.5),
     "pi3": SimulatedProfile(rotation_deg=0.3, translation=0.005, focal=0.006, depth_scale=0.005, distortion=0.008,
                             detail_px=1.0, edge_px=2.5, noise=0.002, difficulty=0.3, tail_dof=3.0),
     "mapanything": SimulatedProfile(rotation_deg=0.35, translation=0.006, focal=0.008, depth_scale=0.035,

@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from ggpt.prior.simulated import PROFILES
-from ggpt.synth.generate import DONE, hash_seed, is_done, render_sequence, write_sequence
+from ggpt.synth.generate import (DONE, hash_seed, is_done, prior_filename, profiles_version, render_sequence,
+                                 simulate_priors, write_sequence)
 
 log = logging.getLogger(__name__)
 
@@ -58,13 +59,20 @@ def _score(scene_gt, priors: dict) -> dict:
 
 
 def run_job(job: Job) -> tuple[Job, dict]:
-    """Make (or reuse) one benchmark sequence and score its priors; returns the job and its scores."""
+    """Make (or reuse) one benchmark sequence and score its priors; returns the job and its scores.
+
+    A finished sequence is reused; if the prior profiles changed since, its priors are simulated
+    again from the scene folder (no re-rendering) and re-scored.
+    """
     root = Path(job.out)
     marker = root / DONE
+    version = profiles_version()
     if marker.exists():
         info = json.loads(marker.read_text())
-        if "scores" in info:
+        if info.get("profiles_version") == version and "scores" in info:
             return job, info["scores"]
+        if job.family != "hololens":
+            return job, _rescore(root, info, version)
     if job.family == "hololens":
         from ggpt.prior.simulated import simulate_prior
         from ggpt.synth.generate import Sequence
@@ -82,8 +90,21 @@ def run_job(job: Job) -> tuple[Job, dict]:
         seq = render_sequence(job.family, job.num_views, seed)
         meta = {}
     scores = _score(seq.scene.gt, seq.priors)
-    write_sequence(seq, root, meta={**meta, "scores": scores})
+    write_sequence(seq, root, meta={**meta, "scores": scores, "profiles_version": version})
     return job, scores
+
+
+def _rescore(root: Path, info: dict, version: int) -> dict:
+    from ggpt.io.prior import write_prior
+    from ggpt.io.scene import read_scene
+
+    scene = read_scene(root, with_prior=False)
+    priors = simulate_priors(scene.gt, scene.views.images, info["seed"])
+    for name, prior in priors.items():
+        write_prior(prior, root / prior_filename(name), compress=False)
+    scores = _score(scene.gt, priors)
+    (root / DONE).write_text(json.dumps({**info, "scores": scores, "profiles_version": version}))
+    return scores
 
 
 def benchmark_jobs(out: Path, sequences: int, hololens: Path | None, families=BENCH_FAMILIES,

@@ -68,7 +68,7 @@ def _textured(rng, b: Builder) -> int:
 
 # ----------------------------------------------------------------------------------------------- indoor
 
-def _wall(b: Builder, origin, along, inward, length, height, mat, openings, rng) -> None:
+def _wall(b: Builder, origin, along, inward, length, height, mat, openings) -> None:
     """A wall rectangle with rectangular recesses (niches, windows, doors) that go behind it.
 
     ``openings``: list of (s0, s1, h0, h1, depth, back_material) in wall coordinates (s along the wall).
@@ -275,8 +275,7 @@ def _cabinet(rng, b, base, yaw, depth, width) -> None:
         b.add_box(_local(base, yaw, [depth / 2 + 0.01, 0, z]), [0.02, width - 0.06, h / rows - 0.03], body, yaw,
                   obstacle=False)
         b.add_box(_local(base, yaw, [depth / 2 + 0.03, 0, z]), [0.02, 0.12, 0.02], handle, yaw, obstacle=False)
-    top = np.asarray(base) + [0, 0, 0]
-    _clutter(rng, b, top, [depth, width], yaw, h, int(rng.integers(0, 4)))
+    _clutter(rng, b, base, [depth, width], yaw, h, int(rng.integers(0, 4)))
 
 
 def _sofa(rng, b, base, yaw, depth, width) -> None:
@@ -393,7 +392,7 @@ def indoor_world(rng: np.random.Generator) -> World:
     for k, (o, a, nrm, length) in enumerate(frames):
         o, a, nrm = (np.asarray(x, np.float64) for x in (o, a, nrm))
         openings = _plan_openings(rng, length, H, b, lights, (o, a, nrm))
-        _wall(b, o, a, nrm, length, H, accent if k == accent_wall else wall, openings, rng)
+        _wall(b, o, a, nrm, length, H, accent if k == accent_wall else wall, openings)
         skirting = _plain(rng, b, (0.9, 0.9, 0.9) if rng.random() < 0.5 else (0.3, 0.25, 0.2), 0.03)
         prev = 0.0
         for s0, s1, h0, *_ in sorted(openings) + [(length, length, 1.0)]:
@@ -643,6 +642,6 @@ def object_world(rng: np.random.Generator) -> World:
                    background=_jitter(rng, (0.3, 0.3, 0.32), 0.2), sky=False,
                    free_box=np.array([center - 3 * extent, center + 3 * extent], np.float32).clip(-100, 100),
                    family="object", anchors=center[None].astype(np.float32),
-                   meta={"center": center, "extent": extent, "radius": (extent * 0.9, extent * 1.5),
+                   meta={"center": center, "extent": extent, "radius": (extent * 0.75, extent * 1.3),
                          "arc": rng.uniform(np.pi / 2, 1.3 * np.pi), "min_depth": 0.2, "min_valid": 0.08, "max_overlap": 0.98,
                          "max_median_depth": 10 * extent})

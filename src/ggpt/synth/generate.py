@@ -56,14 +56,27 @@ def render_sequence(family: str, num_views: int, seed: int, width: int = WIDTH, 
         img, d = renderer.render(cams.extrinsics[i].numpy(), cams.intrinsics[i].numpy(), width, height, rng, camera)
         images.append(img)
         depths.append(d)
-    images_t = torch.from_numpy(np.stack(images))
+    # 8-bit, as written: a prior re-simulated from the scene folder is then identical
+    images_t = torch.from_numpy(np.round(np.stack(images) * 255) / 255).float()
     gt = GroundTruth(torch.from_numpy(np.stack(depths)), cams)
     names = [f"{i:06d}" for i in range(num_views)]
     views = Views(images_t, names, [(width, height)] * num_views)
-    priors = {name: simulate_prior(gt, images_t, name, seed=hash_seed(seed, num_views, name), far_background=True)
-              for name in profiles}
+    priors = simulate_priors(gt, images_t, seed, profiles)
     scene = Scene(views, gt, priors.get("vggt"))
     return Sequence(scene, priors, family, seed)
+
+
+def simulate_priors(gt: GroundTruth, images: torch.Tensor, seed: int, profiles: tuple[str, ...] = tuple(PROFILES)
+                    ) -> dict[str, Prior]:
+    """The simulated prior of every profile for a synthetic sequence (holes are background)."""
+    n = gt.depths.shape[0]
+    return {name: simulate_prior(gt, images, name, seed=hash_seed(seed, n, name), far_background=True)
+            for name in profiles}
+
+
+def profiles_version() -> int:
+    """A checksum of every simulated-prior profile (scores are recomputed when it changes)."""
+    return hash_seed(*(f"{k}={v}" for k, v in sorted(PROFILES.items())))
 
 
 def hash_seed(*parts) -> int:
