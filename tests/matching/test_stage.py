@@ -39,3 +39,29 @@ def test_ensemble_of_two_matchers_is_no_worse(plane):
     both = match_views(views, prior, MatchConfig(second="default"))
     assert torch.equal(both.cycle_error, single.cycle_error)  # the same matcher twice: ties keep the first
     assert torch.equal(both.warp, single.warp)
+
+
+def test_cycle_weighting_of_the_certainty(plane, monkeypatch):
+    from ggpt.matching import base
+    from ggpt.matching.base import PairMatch
+
+    class Noisy:
+        """Matches the plane's true shift plus 0.5 px of noise, certainty 1."""
+
+        def __init__(self, sigma):
+            self.cycle_sigma_px = sigma
+
+        def match(self, image_i, image_k, init=None):
+            return PairMatch(init + 0.5 * torch.randn_like(init), torch.ones(init.shape[:2]))
+
+    views, prior, _, _ = plane(prior_offset=0.0)
+    for name, sigma in [("plain", None), ("weighted", 1.0)]:
+        monkeypatch.setitem(base._REGISTRY, name, lambda config, s=sigma: Noisy(s))
+    torch.manual_seed(0)
+    plain = match_views(views, prior, MatchConfig(matcher="plain"))
+    torch.manual_seed(0)
+    weighted = match_views(views, prior, MatchConfig(matcher="weighted"))
+    assert torch.equal(plain.warp, weighted.warp)
+    expected = plain.certainty * torch.exp(-0.5 * plain.cycle_error**2)
+    assert torch.allclose(weighted.certainty, expected)
+    assert (weighted.certainty < plain.certainty).any()

@@ -36,7 +36,13 @@ class PairMatch:
 
 
 class Matcher(Protocol):
-    """Anything with ``match``; see ``PairMatch`` for the output."""
+    """Anything with ``match``; see ``PairMatch`` for the output.
+
+    ``cycle_sigma_px``: None to use the certainty as given (learned matchers); a number sigma to
+    have ``match_views`` multiply it by exp(-E^2 / 2 sigma^2), E the cycle error (the default matcher).
+    """
+
+    cycle_sigma_px: float | None
 
     def match(self, image_i: Tensor, image_k: Tensor, init: Tensor | None = None) -> PairMatch:
         """Match view i to view k.

@@ -11,7 +11,9 @@ view k):
 3. find the remaining residual flow r with OpenCV's DIS optical flow (coarse to fine) and
    compose: T(u) = P(u + r(u));
 4. certainty from photometric agreement: NCC of the windows of image i and image k sampled at T,
-   times a texture weight (flat windows match anything), zero outside view k.
+   times a texture weight (flat windows match anything), zero outside view k; ``match_views``
+   then folds in forward-backward agreement, C * exp(-E^2 / 2 sigma^2) with E the cycle error
+   (most wrong matches that look right are 2-5 px near misses, which the cycle error exposes).
 
 The prior only seeds the search: the returned position is where the images agree, not where the
 prior points. Without a prior the initial warp is the identity.
@@ -42,9 +44,10 @@ class DISMatcherConfig:
     global_shift: bool = True  # step 2 (phase correlation) before DIS
     min_shift_response: float = 0.05  # phase-correlation peak below which the shift is not trusted
     passes: int = 0  # re-warp along the current estimate and refine again this many extra times
-    ncc_radius: int = 3  # certainty window half-size (7 x 7)
-    ncc_floor: float = 0.5  # NCC at (or below) which the certainty is zero; 1 maps to one
-    texture_std: float = 0.02  # gray-level std (of [0, 1]) at which the texture weight is one half
+    ncc_radius: int = 7  # certainty window half-size (15 x 15)
+    ncc_floor: float = 0.3  # NCC at (or below) which the certainty is zero; 1 maps to one
+    texture_std: float = 0.01  # gray-level std (of [0, 1]) at which the texture weight is one half
+    cycle_sigma_px: float = 1.0  # match_views multiplies C by exp(-E^2 / 2 sigma^2), E the cycle error
 
 
 class DISMatcher:
@@ -63,6 +66,7 @@ class DISMatcher:
         dis.setUseSpatialPropagation(True)
         self._dis = dis
         self._window: np.ndarray | None = None
+        self.cycle_sigma_px = self.config.cycle_sigma_px
 
     def match(self, image_i: Tensor, image_k: Tensor, init: Tensor | None = None) -> PairMatch:
         """Match view i to view k; ``init`` (H, W, 2) is the starting warp in pixels of view k."""

@@ -45,3 +45,4 @@ def local_ncc(a: np.ndarray, b: np.ndarray, radius: int) -> tuple[np.ndarray, np
     cov = box(a * b) - ma * mb
     ncc = cov / np.sqrt(va * vb + 1e-10)
     return np.clip(ncc, -1.0, 1.0), np.sqrt(va)
+

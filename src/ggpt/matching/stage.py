@@ -45,7 +45,8 @@ def match_views(views: Views, prior: Prior | None, config: MatchConfig | None = 
             matcher and decide which pairs overlap. ``None`` matches every pair from scratch.
         config: which matcher(s) and options.
     Returns:
-        Matches with warp (N, N, H, W, 2), certainty (N, N, H, W) and cycle error (N, N, H, W).
+        Matches with warp (N, N, H, W, 2), certainty (N, N, H, W) and cycle error (N, N, H, W);
+        for matchers with ``cycle_sigma_px`` the certainty includes exp(-E^2 / 2 sigma^2).
         Pairs that were not matched (and the diagonal) have certainty 0, cycle error inf and
         warp (-1, -1).
     """
@@ -79,4 +80,8 @@ def _match_all(views: Views, prior: Prior | None, name: str, config: MatchConfig
                                       f"views {i} -> {k}; expected {(h, w, 2)}")
             warp[i, k] = pair.warp.float().cpu()
             certainty[i, k] = pair.certainty.float().cpu().clamp(0.0, 1.0)
-    return Matches(warp=warp, certainty=certainty, cycle_error=cycle_error(warp))
+    err = cycle_error(warp)
+    sigma = getattr(matcher, "cycle_sigma_px", None)
+    if sigma:
+        certainty = certainty * torch.exp(-0.5 * (err / sigma) ** 2)
+    return Matches(warp=warp, certainty=certainty, cycle_error=err)

@@ -24,6 +24,8 @@ UFM_REFINE = "infinity1096/UFM-Refine"
 class UFMMatcher:
     """UFM at the views' resolution (it resizes internally); the initial warp is ignored."""
 
+    cycle_sigma_px = None
+
     def __init__(self, device: str = "cpu", model: str = UFM_REFINE) -> None:
         try:
             from uniflowmatch.models import ufm
