@@ -86,8 +86,8 @@ class GGPTNet(nn.Module):
         self.type_tokens = nn.Embedding(2, cfg.type_dim)
         self.backbone = PTv3(cfg.backbone, cfg.embed_dim)
         h = cfg.head_hidden
-        self.head = nn.Sequential(nn.Linear(self.backbone.out_channels + cfg.embed_dim, h), nn.ReLU(),
-                                  nn.Linear(h, h), nn.ReLU(), nn.Linear(h, 4))
+        self.head = nn.Sequential(nn.Linear(self.backbone.out_channels + cfg.embed_dim, h), nn.ReLU(inplace=True),
+                                  nn.Linear(h, h), nn.ReLU(inplace=True), nn.Linear(h, 4))
         nn.init.zeros_(self.head[-1].weight)
         nn.init.zeros_(self.head[-1].bias)
 

@@ -25,10 +25,11 @@ depend on the input order: in eval mode the output is invariant to permuting the
 points of a chunk.
 
 Parameter count of ``base`` (the paper's numbers, stem fed by the 67-d GGPT
-embedding): 47.57 M for the backbone, 47.68 M with the GGPT head and type tokens,
-against the paper's 53 M. See ``src/ggpt/model/README.md`` for the breakdown; the
-difference is 5.3 M, about two 256-channel blocks (2.63 M each), and the paper
-gives no more detail to pin it down.
+embedding): 47.65 M for the backbone, 47.76 M for the whole ``GGPTNet``, against the
+paper's 53 M. The same code with Pointcept's ScanNet configuration counts 46.1 M,
+PTv3's published 46.2 M, so the blocks match PTv3's; the 5.3 M gap is two 256-channel
+blocks (2.63 M each; encoder depths (2, 2, 2, 8, 2) give 53.0 M). The paper gives no
+detail to pin it down; we keep its stated depths. Breakdown in ``model/README.md``.
 """
 
 from __future__ import annotations
