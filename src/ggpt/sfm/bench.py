@@ -97,34 +97,40 @@ def compare_dlt_with_pycolmap(points: Tensor, pixels: Tensor, visible: Tensor, c
 
     The DLT runs on all tracks; pycolmap on the first ``colmap_points`` (its cost per point is
     constant, so the per-point times compare). Each timing is the best of ``repeats`` runs (the
-    machine is shared; the minimum is the least disturbed). Errors are medians over the tracks
-    both solved.
+    machine is shared; the minimum is the least disturbed), as wall time and as CPU time of this
+    process (which other processes disturb less; with several torch threads it adds them up).
+    Errors are medians over the tracks both solved.
 
     Args:
         points: (M, 3) ground truth; pixels (M, N, 2); visible (M, N); cameras: the exact cameras.
     Returns:
-        dlt_us_per_point, colmap_us_per_point, speedup, dlt_median_err, colmap_median_err,
+        wall and CPU microseconds per point and speed-ups, dlt_median_err, colmap_median_err,
         error_ratio (DLT / pycolmap), num_points, num_compared, threads.
     """
     from ggpt.sfm.triangulation import triangulate_dlt
 
     def best(fn):
-        times, out = [], None
+        """Best wall and best CPU (process) time of ``repeats`` runs, and the output."""
+        wall, cpu, out = [], [], None
         for _ in range(repeats):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             out = fn()
-            times.append(time.perf_counter() - t0)
-        return min(times), out
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
+        return min(wall), min(cpu), out
 
     triangulate_dlt(pixels[:1000], visible[:1000], cameras.proj)  # warm-up
-    t_dlt, dlt = best(lambda: triangulate_dlt(pixels, visible, cameras.proj))
+    w_dlt, c_dlt, dlt = best(lambda: triangulate_dlt(pixels, visible, cameras.proj))
     m = min(colmap_points, len(pixels))
-    t_ref, ref = best(lambda: pycolmap_triangulate(pixels[:m], visible[:m], cameras))
-    t_dlt, t_ref = t_dlt / len(pixels), t_ref / m
+    w_ref, c_ref, ref = best(lambda: pycolmap_triangulate(pixels[:m], visible[:m], cameras))
+    us = 1e6
     both = torch.isfinite(ref).all(1) & torch.isfinite(dlt[:m]).all(1)
     e_dlt = float((dlt[:m][both].double() - points[:m][both].double()).norm(dim=1).median())
     e_ref = float((ref[both] - points[:m][both].double()).norm(dim=1).median())
-    return {"dlt_us_per_point": t_dlt * 1e6, "colmap_us_per_point": t_ref * 1e6, "speedup": t_ref / t_dlt,
+    return {"dlt_us_per_point": w_dlt / len(pixels) * us, "colmap_us_per_point": w_ref / m * us,
+            "speedup": (w_ref / m) / (w_dlt / len(pixels)),
+            "dlt_cpu_us_per_point": c_dlt / len(pixels) * us, "colmap_cpu_us_per_point": c_ref / m * us,
+            "speedup_cpu": (c_ref / m) / max(c_dlt / len(pixels), 1e-12),
             "dlt_median_err": e_dlt, "colmap_median_err": e_ref, "error_ratio": e_dlt / e_ref,
             "num_points": len(pixels), "num_compared": int(both.sum()), "threads": torch.get_num_threads()}
 
