@@ -207,9 +207,9 @@ def register_bench(sub) -> None:
     p.add_argument("--limit", type=int, default=None, help="at most this many scenes")
     p.add_argument("--xs", default="auto", choices=["auto", "sfm", "synthetic"],
                    help="X_s from the SfM stage, the synthetic stand-in, or SfM with synthetic fallback")
-    p.add_argument("--dense-stride", type=int, default=4,
-                   help="GGPT: every s-th pixel in x and y through the network (1 = all, the paper; 4 fits a CPU)")
-    p.add_argument("--max-guidance", type=int, default=50_000,
+    p.add_argument("--dense-stride", type=int, default=6,
+                   help="GGPT: every s-th pixel in x and y through the network (1 = all, the paper)")
+    p.add_argument("--max-guidance", type=int, default=30_000,
                    help="GGPT: at most this many X_s points through the network (0 = all, the paper)")
     p.add_argument("--timing-model", default="tiny", help="untrained GGPTNet config timed without --checkpoint")
     p.add_argument("--timing-views", type=int, default=8, help="views of the timed scene (its first K)")

@@ -8,7 +8,8 @@ chunk reached.
 Two CPU economies, off by default (the paper's setting): ``dense_stride`` s > 1 sends only every
 s-th pixel in x and y through the network and gives the others the displacement of their grid
 neighbours (bilinear in the image times a 3D proximity weight, so it does not cross depth edges);
-``max_guidance`` sends a random subset of X_s. ``ggpt bench refine`` times with s = 4 and 50k.
+``max_guidance`` sends a random subset of X_s. ``ggpt bench refine`` runs with s = 6 and 30k (about 130k network
+points for 8 views of 518x388, 16 s with the tiny model on this 2-core machine).
 
 The network is any callable ``net(coords, is_guidance, link, has_link, offsets) -> (x_hat, conf)``
 on the concatenated points of B chunks (coords (P, 3) in each chunk's unit cube, offsets (B,)
