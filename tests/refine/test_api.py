@@ -4,7 +4,6 @@ import torch
 from ggpt.model.checkpoint import save_checkpoint
 from ggpt.model.ggpt_net import GGPTNet
 from ggpt.refine.api import refine
-from ggpt.refine.baseline import BaselineConfig
 from ggpt.refine.ggpt_refiner import GGPTRefineConfig
 from ggpt.refine.patches import PatchConfig
 
@@ -31,4 +30,3 @@ def test_bad_arguments_fail_early(toy):
         refine(prior, sfm, "ggpt")
     with pytest.raises(TypeError, match="BaselineConfig"):
         refine(prior, sfm, "baseline", config=GGPTRefineConfig())
-    assert isinstance(BaselineConfig(), BaselineConfig)

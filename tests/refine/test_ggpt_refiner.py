@@ -1,7 +1,7 @@
 import torch
 
 from ggpt.refine.ggpt_refiner import average_overlaps, batch_chunks, make_training_sample, refine_ggpt
-from ggpt.refine.patches import Chunk, PatchConfig, denormalize
+from ggpt.refine.patches import Chunk, PatchConfig
 from ggpt.geometry.align import apply_sim3
 from ggpt.refine.align import align_prior_to_sfm
 
