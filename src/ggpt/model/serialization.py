@@ -11,13 +11,15 @@ Bit layout of a code of depth ``d`` (``d`` bits per axis, ``3 d + batch bits <= 
     code = batch << 3d | curve(x, y, z)
 
 Morton: bit ``3i + 2`` of the curve index is bit ``i`` of x, ``3i + 1`` of y, ``3i``
-of z. Hilbert: Skilling's transpose algorithm ("Programming the Hilbert curve",
-2004); consecutive indices are face-adjacent (6-neighbour) cells, and the index of
-a cell's parent (coordinates >> 1) is the cell's index >> 3.
+of z. Hilbert: the curve of Skilling's transpose algorithm ("Programming the Hilbert
+curve", 2004), evaluated as a state machine three levels at a time (4x fewer tensor
+ops than the bitwise algorithm); consecutive indices are face-adjacent (6-neighbour)
+cells, and the index of a cell's parent (coordinates >> 1) is the cell's index >> 3.
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import torch
@@ -63,16 +65,8 @@ def morton_encode(grid: Tensor, depth: int = MAX_DEPTH) -> Tensor:
     return (_spread_bits(grid[:, 0]) << 2) | (_spread_bits(grid[:, 1]) << 1) | _spread_bits(grid[:, 2])
 
 
-def hilbert_encode(grid: Tensor, depth: int = MAX_DEPTH) -> Tensor:
-    """Hilbert index of integer cells (Skilling's algorithm, vectorised over points).
-
-    Args:
-        grid: (N, 3) int64 cell coordinates in [0, 2^depth).
-        depth: bits per axis.
-    Returns:
-        (N,) int64 indices in [0, 2^(3 depth)).
-    """
-    _check_grid(grid, depth)
+def _skilling(grid: Tensor, depth: int) -> Tensor:
+    """Hilbert index by Skilling's transpose algorithm; (N, 3) int64 -> (N,) int64."""
     x = [grid[:, i].clone() for i in range(3)]
     q = 1 << (depth - 1)
     while q > 1:  # undo excess work: invert or exchange low bits, top bit first
@@ -93,6 +87,78 @@ def hilbert_encode(grid: Tensor, depth: int = MAX_DEPTH) -> Tensor:
     x = [xi ^ t for xi in x]
     # The transposed index: bit j of x[0], x[1], x[2] give bits 3j + 2, 3j + 1, 3j.
     return (_spread_bits(x[0]) << 2) | (_spread_bits(x[1]) << 1) | _spread_bits(x[2])
+
+
+@functools.lru_cache(maxsize=None)
+def _hilbert_tables() -> dict[int, tuple[Tensor, Tensor]]:
+    """State machine of Skilling's curve: per levels-at-once n, (digit, next state) tables of S * 8^n.
+
+    A state is the octant -> digit permutation of a sub-cube; every state is the top-level
+    permutation composed with a cube symmetry g, and the child state of octant o is the
+    top-level child pattern of g(o), composed with g. Built by breadth-first search from the
+    depth-2 Skilling codes of the 4^3 cells.
+    """
+    r = torch.arange(4)
+    cells = torch.cartesian_prod(r, r, r)
+    code = _skilling(cells, 2)
+    top = ((cells >> 1) * torch.tensor([4, 2, 1])).sum(1)
+    child = ((cells & 1) * torch.tensor([4, 2, 1])).sum(1)
+    base = [0] * 8
+    pattern = [[0] * 8 for _ in range(8)]
+    for o, c, k in zip(top.tolist(), child.tolist(), code.tolist()):
+        base[o] = k >> 3
+        pattern[o][c] = k & 7
+    base_inv = [base.index(d) for d in range(8)]
+    states, digit, nxt = [tuple(base)], [], []
+    i = 0
+    while i < len(states):
+        perm = states[i]
+        g = [base_inv[perm[c]] for c in range(8)]
+        row_next = []
+        for o in range(8):
+            child_perm = tuple(pattern[g[o]][g[c]] for c in range(8))
+            if child_perm not in states:
+                states.append(child_perm)
+            row_next.append(states.index(child_perm))
+        digit.append(list(perm))
+        nxt.append(row_next)
+        i += 1
+    d1, n1 = torch.tensor(digit).flatten(), torch.tensor(nxt).flatten()
+    tables = {1: (d1, n1)}
+    # Three levels at once: compose the one-level tables over all 512 octant triples.
+    state = torch.arange(len(states)).repeat_interleave(512)
+    triple = torch.arange(512).repeat(len(states))
+    d3 = torch.zeros_like(state)
+    for shift in (6, 3, 0):
+        idx = state * 8 + ((triple >> shift) & 7)
+        d3 = (d3 << 3) | d1[idx]
+        state = n1[idx]
+    tables[3] = (d3, state)
+    return tables
+
+
+def hilbert_encode(grid: Tensor, depth: int = MAX_DEPTH) -> Tensor:
+    """Hilbert index of integer cells (Skilling's curve, read three levels at a time from tables).
+
+    Args:
+        grid: (N, 3) int64 cell coordinates in [0, 2^depth).
+        depth: bits per axis.
+    Returns:
+        (N,) int64 indices in [0, 2^(3 depth)).
+    """
+    morton = morton_encode(grid, depth)
+    tables = {n: (d.to(grid.device), s.to(grid.device)) for n, (d, s) in _hilbert_tables().items()}
+    state = torch.zeros_like(morton)
+    code = torch.zeros_like(morton)
+    level = depth
+    while level > 0:
+        n = 3 if level >= 3 else 1
+        level -= n
+        digit, nxt = tables[n]
+        idx = (state << (3 * n)) | ((morton >> (3 * level)) & ((1 << (3 * n)) - 1))
+        code = (code << (3 * n)) | digit[idx]
+        state = nxt[idx]
+    return code
 
 
 def encode(grid: Tensor, batch: Tensor, order: str, depth: int = MAX_DEPTH) -> Tensor:

@@ -81,9 +81,15 @@ def build_neighbour_map(grid: Tensor, batch: Tensor) -> NeighbourMap:
     vox_first = torch.full((n_vox,), grid.shape[0], dtype=torch.long, device=grid.device)
     vox_first.scatter_reduce_(0, point_voxel, torch.arange(grid.shape[0], device=grid.device), "amin")
     vgrid, vbatch = grid[vox_first], batch[vox_first]
-    query = _pack(vgrid[:, None, :] + _offsets(grid.device), vbatch[:, None])  # (V, 27)
+    # Search the 13 offsets after the centre; offset 26 - k is the reverse of offset k.
+    query = _pack(vgrid[:, None, :] + _offsets(grid.device)[_CENTRE + 1:], vbatch[:, None])  # (V, 13)
     pos = torch.searchsorted(keys, query).clamp_(max=n_vox - 1)
-    index = torch.where(keys[pos] == query, pos, -1)
+    found = keys[pos] == query
+    index = torch.full((n_vox, 27), -1, dtype=torch.long, device=grid.device)
+    index[:, _CENTRE] = torch.arange(n_vox, device=grid.device)
+    index[:, _CENTRE + 1:] = torch.where(found, pos, -1)
+    rows, cols = found.nonzero(as_tuple=True)
+    index[pos[rows, cols], _CENTRE - 1 - cols] = rows
     if n_vox == grid.shape[0]:  # one point per voxel: index points directly
         index = vox_first[index.clamp(min=0)].masked_fill_(index < 0, -1)[point_voxel]
         point_voxel = None
