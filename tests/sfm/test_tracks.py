@@ -30,5 +30,5 @@ def test_view_tracks_cover_every_matched_pixel():
     tr = view_tracks(torch.zeros(n, n, h, w, 2), mask, 1)
     assert sorted(map(tuple, tr.anchor_pixel.tolist())) == [(1, 0), (3, 2)]
     assert (tr.anchor_view == 1).all()
-    assert tr.num_views.tolist() == [2, 3] or tr.num_views.tolist() == [3, 2]
+    assert sorted(tr.num_views.tolist()) == [2, 3]
     assert len(matched_pixels(mask, 1, min_other_views=2)) == 1

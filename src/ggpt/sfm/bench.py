@@ -176,16 +176,17 @@ def bench_ba_synthetic(num_views: int = 8, width: int = 518, height: int = 388, 
 def guidance_accuracy(res, gt) -> dict[str, float]:
     """Errors of the guidance maps (X_s at its linked pixels) against ground truth, in metres.
 
-    X_s lives in the prior's frame; it is brought to the ground truth's by the similarity that
-    maps the BA camera centres onto the true ones (Umeyama).
+    X_s lives in the prior's frame; it is brought to the ground truth's by the robust similarity
+    of the evaluation (LO-RANSAC, 3 cm inliers; ``ggpt.geometry.robust_sim3``) fitted on the
+    linked pixels, so the errors measure X_s, not how well the cameras pin down the gauge.
     """
-    from ggpt.geometry import apply_sim3, umeyama
+    from ggpt.geometry import apply_sim3, robust_sim3
 
     linked = res.guidance_mask & gt.valid
-    if not linked.any() or len(res.cameras) < 3:
+    if int(linked.sum()) < 3:
         return {"xs_median_err_m": float("nan"), "xs_within_1cm": 0.0, "xs_within_5cm": 0.0}
-    sim = umeyama(res.cameras.centers, gt.cameras.centers)
-    err = (apply_sim3(sim, res.guidance[linked].double()) - gt.points()[linked].double()).norm(dim=1)
+    xs, ref = res.guidance[linked], gt.points()[linked]
+    err = (apply_sim3(robust_sim3(xs, ref), xs.double()) - ref.double()).norm(dim=1)
     return {"xs_median_err_m": float(err.median()), "xs_within_1cm": float((err < 0.01).double().mean()),
             "xs_within_5cm": float((err < 0.05).double().mean())}
 
