@@ -3,8 +3,10 @@
 Outputs exist only at occupied voxels, and only occupied neighbours contribute
 (Graham et al. 2018). The neighbour map is built once per level from sorted voxel
 keys and ``torch.searchsorted``, and shared by every conv of the level, encoder
-and decoder alike. The conv itself gathers the rows of each of the 27 offsets and
-multiplies them by that offset's weight.
+and decoder alike. The conv gathers the rows of all neighbour pairs at once,
+multiplies each offset's block by that offset's weight, and adds the products into
+the outputs in one ``index_add_``: work and memory scale with the pairs that exist
+(about 9 per voxel on a surface), not with 27 per voxel.
 
 Several points may share a voxel (the finest level of a dense chunk). The conv
 then acts on the voxel means of the point features and gives every point the
@@ -47,8 +49,10 @@ class NeighbourMap:
             Rows are points when ``point_voxel`` is None, else voxels.
         point_voxel: (N,) int64 voxel of each point, or None when every point
             has a voxel of its own (then rows are points).
-        out_rows, in_rows: (E,) int64 pairs of existing neighbours, grouped by offset.
-        splits: 28 boundaries into ``out_rows``; offset k owns ``splits[k]:splits[k+1]``.
+        out_rows, in_rows: (E,) int64 pairs of existing neighbours other than the
+            centre, grouped by offset.
+        splits: 28 boundaries into ``out_rows``; offset k owns ``splits[k]:splits[k+1]``
+            (empty for the centre, k = 13).
     """
 
     index: Tensor
@@ -94,6 +98,7 @@ def build_neighbour_map(grid: Tensor, batch: Tensor) -> NeighbourMap:
         index = vox_first[index.clamp(min=0)].masked_fill_(index < 0, -1)[point_voxel]
         point_voxel = None
     exists = (index >= 0).T  # (27, R)
+    exists[_CENTRE] = False  # the centre tap is a plain matmul of all rows
     offset_id, out_rows = exists.nonzero(as_tuple=True)
     in_rows = index[out_rows, offset_id]
     splits = [0] + torch.cumsum(exists.sum(1), 0).tolist()
@@ -119,14 +124,11 @@ def submanifold_conv3d(feat: Tensor, nmap: NeighbourMap, weight: Tensor, bias: T
         rows = feat.new_zeros(nmap.num_rows, feat.shape[1]).scatter_reduce_(
             0, nmap.point_voxel[:, None].expand_as(feat), feat, "mean", include_self=False)
     per_offset = weight.unbind(0)  # one backward node for all 27 slices
-    out = rows @ per_offset[_CENTRE]
-    for k in range(27):
-        lo, hi = nmap.splits[k], nmap.splits[k + 1]
-        if k == _CENTRE or lo == hi:
-            continue
-        out.index_add_(0, nmap.out_rows[lo:hi], rows[nmap.in_rows[lo:hi]] @ per_offset[k])
-    if bias is not None:
-        out = out + bias
+    centre = rows @ per_offset[_CENTRE] if bias is None else torch.addmm(bias, rows, per_offset[_CENTRE])
+    gathered = rows[nmap.in_rows]  # (E, C_in), grouped by offset
+    parts = [gathered[lo:hi] @ per_offset[k]
+             for k, (lo, hi) in enumerate(zip(nmap.splits[:-1], nmap.splits[1:])) if hi > lo]
+    out = centre.index_add_(0, nmap.out_rows, torch.cat(parts)) if parts else centre
     return out if nmap.point_voxel is None else out[nmap.point_voxel]
 
 
