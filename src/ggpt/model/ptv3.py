@@ -165,7 +165,7 @@ def voxelize(coord: Tensor, grid_size: int) -> tuple[Tensor, Tensor]:
     """
     extra = MAX_DEPTH - (grid_size - 1).bit_length()
     scale = grid_size << extra
-    fine = (coord.clamp(0.0, 1.0).double() * scale).long().clamp_(0, scale - 1)
+    fine = (coord.clamp(0.0, 1.0).float() * scale).long().clamp_(0, scale - 1)  # float32: MPS has no float64
     return fine >> extra, fine
 
 
