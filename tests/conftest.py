@@ -10,8 +10,14 @@ HOLOLENS = SHARED / "data" / "hololens-000"
 
 
 @pytest.fixture(autouse=True)
-def _seed():
+def _seed_and_one_thread():
+    """Seeded, single-threaded tests: the suite runs as two pytest-xdist workers on two cores, and
+    two OpenMP threads per worker only wait on each other (the model tests ran 9x slower)."""
     torch.manual_seed(0)
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 
 
 @pytest.fixture
