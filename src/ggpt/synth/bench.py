@@ -136,6 +136,8 @@ def run_jobs(jobs: list[Job], workers: int, desc: str) -> list[tuple[Job, dict]]
     with mp.get_context("spawn").Pool(workers, initializer=_init_worker) as pool:
         for r in tqdm(pool.imap_unordered(run_job, jobs), total=len(jobs), desc=desc):
             results.append(r)
+        pool.close()  # let the workers exit on their own (terminate() makes pycolmap print stack traces)
+        pool.join()
     return results
 
 

@@ -11,6 +11,7 @@ from ggpt.prior.simulated import PROFILES
 
 HOLOLENS = Path(__file__).resolve().parents[4] / "shared" / "data" / "hololens-000"
 SAMPLE_SEED = 20260301
+GALLERY_SEQUENCES = {"indoor": 5, "outdoor": 0, "object": 0}  # benchmark sequences shown (8-view splits)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -42,6 +43,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = ss.add_parser("gallery", help="a PNG page: one scene per family, views, depth and prior error")
     p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--bench", type=Path, default=None,
+                   help="read the scenes from a `ggpt synth benchmark` folder instead of rendering them")
     p.add_argument("--hololens", type=Path, default=HOLOLENS)
     p.set_defaults(func=run_gallery)
 
@@ -100,6 +103,8 @@ def run_train(args: argparse.Namespace) -> int:
             for _ in tqdm(pool.imap_unordered(make_train_sequence, items), total=len(items),
                           desc=f"train shard {k}/{m}"):
                 pass
+            pool.close()
+            pool.join()
     print(f"{len(items)} sequences of shard {k}/{m} in {args.out}")
     return 0
 
@@ -118,9 +123,17 @@ def run_gallery(args: argparse.Namespace) -> int:
     from ggpt.synth.generate import hash_seed, render_sequence
 
     rows = []
-    for fam in ("indoor", "outdoor", "object"):
-        seq = render_sequence(fam, 8, hash_seed("bench", fam, 8, 0), profiles=("vggt",))
-        rows.append((f"{fam} (8 views)", seq.scene.views, seq.scene.gt, seq.priors["vggt"]))
+    for fam, index in GALLERY_SEQUENCES.items():
+        root = None if args.bench is None else args.bench / f"{fam}-8" / f"{index:04d}"
+        if root is not None and root.is_dir():
+            from ggpt.io.scene import read_scene
+
+            scene = read_scene(root)
+            views, gt, prior = scene.views, scene.gt, scene.prior
+        else:
+            seq = render_sequence(fam, 8, hash_seed("bench", fam, 8, index), profiles=("vggt",))
+            views, gt, prior = seq.scene.views, seq.scene.gt, seq.priors["vggt"]
+        rows.append((f"{fam}-8 #{index}", views, gt, prior))
     if args.hololens is not None and args.hololens.exists():
         from ggpt.prior.simulated import simulate_prior
         from ggpt.synth.importer import load_window

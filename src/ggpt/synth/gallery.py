@@ -54,6 +54,6 @@ def gallery(rows: list[tuple[str, Views, GroundTruth, Prior]], out: str | Path, 
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=72)
+    fig.savefig(out, dpi=90)
     plt.close(fig)
     return out
