@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-import trimesh
 from trimesh.ray.ray_triangle import RayMeshIntersector
 
 from ggpt.synth.families import make_world
@@ -23,7 +22,7 @@ def room():
 
 def _reference_depth(world, E, pixels):
     """z-depth at (x, y) pixels by trimesh's numpy intersector (nearest hit along each ray)."""
-    mesh = trimesh.Trimesh(world.vertices.astype(np.float64), world.faces, process=False)
+    mesh = world.trimesh()
     R, t = E[:3, :3], E[:3, 3]
     c = -R.T @ t
     d_cam = np.concatenate([pixels, np.ones((len(pixels), 1))], 1) @ np.linalg.inv(K).T
