@@ -19,13 +19,19 @@ def sample_bilinear(field: Tensor, pixels: Tensor) -> tuple[Tensor, Tensor]:
         values (B, h, w, C), and inside (B, h, w) bool: the position lies in
         [0, W - 1] x [0, H - 1], where all four neighbours exist.
     """
-    _, h, w, _ = field.shape
+    values, inside = _sample_channels_first(field.permute(0, 3, 1, 2), pixels)
+    return values.permute(0, 2, 3, 1), inside
+
+
+def _sample_channels_first(field: Tensor, pixels: Tensor) -> tuple[Tensor, Tensor]:
+    """``sample_bilinear`` for a (B, C, H, W) field; returns values (B, C, h, w) and inside (B, h, w)."""
+    h, w = field.shape[-2:]
     x, y = pixels[..., 0], pixels[..., 1]
     inside = (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)
-    grid = torch.stack([2 * x / max(w - 1, 1) - 1, 2 * y / max(h - 1, 1) - 1], dim=-1)
-    grid = torch.nan_to_num(grid, nan=-2.0, posinf=-2.0, neginf=-2.0)
-    out = F.grid_sample(field.permute(0, 3, 1, 2), grid, mode="bilinear", padding_mode="border", align_corners=True)
-    return out.permute(0, 2, 3, 1), inside
+    scale = torch.tensor([2.0 / max(w - 1, 1), 2.0 / max(h - 1, 1)], dtype=pixels.dtype, device=pixels.device)
+    grid = torch.nan_to_num(pixels * scale - 1.0, nan=-2.0, posinf=-2.0, neginf=-2.0)
+    out = F.grid_sample(field.contiguous(), grid, mode="bilinear", padding_mode="border", align_corners=True)
+    return out, inside
 
 
 def cycle_error(warp: Tensor) -> Tensor:
@@ -38,11 +44,12 @@ def cycle_error(warp: Tensor) -> Tensor:
         finite, and on the diagonal (a view is not matched to itself).
     """
     n, _, h, w, _ = warp.shape
-    grid = pixel_grid(h, w, device=warp.device, dtype=warp.dtype)
+    grid = pixel_grid(h, w, device=warp.device, dtype=warp.dtype).permute(2, 0, 1)
     err = torch.empty(n, n, h, w, dtype=warp.dtype, device=warp.device)
     for i in range(n):  # one source view at a time keeps memory at O(N H W)
-        returned, inside = sample_bilinear(warp[:, i], warp[i])  # T[k, i] looked up at T[i, k, u]
-        e = (returned - grid).norm(dim=-1)
+        back = warp[:, i].permute(0, 3, 1, 2)  # T[k, i], channels first
+        returned, inside = _sample_channels_first(back, warp[i])  # T[k, i] looked up at T[i, k, u]
+        e = (returned - grid).square().sum(dim=1).sqrt()
         err[i] = torch.where(inside & torch.isfinite(e), e, torch.full_like(e, float("inf")))
     err[torch.arange(n), torch.arange(n)] = float("inf")
     return err

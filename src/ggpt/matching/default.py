@@ -80,8 +80,7 @@ class DISMatcher:
         if self.config.global_shift:
             warp = self._shift(gray_a, gray_b, warp, grid)
         for _ in range(1 + self.config.passes):
-            warped_b = remap(gray_b, warp)
-            residual = self._dis.calc(gray_a, warped_b, None)
+            residual = self._dis.calc(gray_a, remap(gray_b, warp), None)
             warp = remap(warp, grid + residual)
         certainty = self._certainty(gray_a, gray_b, warp)
         return PairMatch(torch.from_numpy(warp), torch.from_numpy(certainty))
