@@ -38,3 +38,22 @@ def test_scores_of_the_exact_warp_and_of_a_half_wrong_one(plane):
     assert abs(s["match_precision_2px"] - 50.0) < 1.0
     low = Matches(warp, torch.full((n, n, h, w), 0.05), exact.cycle_error)  # below ε_DLT
     assert match_scores(low, gt)["match_coverage"] == 0.0
+
+
+def test_bench_command_over_a_folder_of_scenes(plane, tmp_path, capsys):
+    import json
+
+    from ggpt.cli import main
+    from ggpt.io.scene import write_scene
+    from ggpt.types import Scene
+
+    views, prior, gt, _ = plane(prior_offset=0.05)
+    for name in ("a", "b"):
+        write_scene(Scene(views, gt, prior), tmp_path / "data" / name)
+    out = tmp_path / "out.json"
+    assert main(["bench", "matching", "--data", str(tmp_path / "data"), "--json", str(out), "--width", "96"]) == 0
+    table = capsys.readouterr().out
+    assert "| a |" in table and "| b |" in table and "**mean**" in table
+    rows = json.loads(out.read_text())["scenes"]
+    assert set(rows) == {"a", "b"}
+    assert rows["a"]["match_precision_2px"] > 95 and rows["a"]["match_coverage"] > 50

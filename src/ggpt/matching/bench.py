@@ -7,7 +7,8 @@ Metrics (over all ordered pairs i != k of a scene):
   is not co-visible in view k (occluded, or projecting outside it) counts as wrong.
 - ``match_coverage``: of the co-visible pixels (GT depth, in front of k, inside k, not occluded),
   the share (%) that carry an M_DLT match.
-- ``time_matching_s``: wall time of ``match_views``.
+- ``time_matching_s``: wall time of ``match_views``; ``cpu_matching_s`` its process CPU time
+  (the two differ on a shared machine).
 """
 
 from __future__ import annotations
@@ -90,11 +91,11 @@ def bench_scene(scene, config=None, thresholds: MatchThresholds | None = None) -
 
     if scene.gt is None:
         raise FileNotFoundError(f"scene {scene.root}: no ground truth (extrinsics.npy, intrinsics.npy, depths/)")
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     matches = match_views(scene.views, scene.prior, config or MatchConfig())
-    elapsed = time.perf_counter() - start
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu
     scores = match_scores(matches, scene.gt, thresholds)
-    return {"views": len(scene.views), **scores, "time_matching_s": elapsed}
+    return {"views": len(scene.views), **scores, "time_matching_s": elapsed, "cpu_matching_s": cpu}
 
 
 def scene_dirs(root: str | Path) -> list[Path]:
@@ -110,7 +111,7 @@ def scene_dirs(root: str | Path) -> list[Path]:
 
 COLUMNS = [("views", "views", "{:d}"), ("match_precision_2px", "precision@2px %", "{:.1f}"),
            ("match_coverage", "coverage %", "{:.1f}"), ("median_error_px", "median err px", "{:.2f}"),
-           ("time_matching_s", "time s", "{:.1f}")]
+           ("time_matching_s", "time s", "{:.1f}"), ("cpu_matching_s", "CPU s", "{:.1f}")]
 
 
 def markdown_table(rows: dict[str, dict[str, float]]) -> str:
@@ -133,7 +134,7 @@ def run_bench(args) -> int:
     config = MatchConfig(matcher=args.matcher, second=args.second, device=args.device)
     rows = {}
     for path in scene_dirs(args.data):
-        rows[path.name] = bench_scene(read_scene(path), config)
+        rows[path.name] = bench_scene(read_scene(path, target_width=args.width), config)
         log.info("matching %s: %s", path.name, rows[path.name])
     print(markdown_table(rows))
     if args.json:
@@ -151,4 +152,5 @@ def register_bench(sub) -> None:
     p.add_argument("--matcher", default="default", help="matcher name (default, roma, romav2, ufm)")
     p.add_argument("--second", default=None, help="a second matcher to ensemble with (cycle-error selection)")
     p.add_argument("--device", default="cpu")
+    p.add_argument("--width", type=int, default=518, help="working width the scenes are read at")
     p.set_defaults(func=run_bench)
