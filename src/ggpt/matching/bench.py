@@ -22,7 +22,6 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from ggpt.geometry.camera import pixel_grid, project, unproject
 from ggpt.types import GroundTruth, Matches
 
 log = logging.getLogger(__name__)
@@ -37,32 +36,25 @@ class MatchThresholds:
 
 
 def gt_warp(gt: GroundTruth, occlusion_rel: float = 0.02) -> tuple[Tensor, Tensor]:
-    """Ground-truth correspondences of all ordered pairs by reprojecting GT depth.
+    """Ground-truth correspondences of all ordered pairs (``ggpt.synth.correspondence`` per pair).
 
     Args:
         gt: depths (N, H, W) and metric cameras.
-        occlusion_rel: a reprojected point is visible in view k when its depth there agrees with
-            view k's GT depth (nearest pixel) to this relative tolerance.
+        occlusion_rel: relative depth tolerance of the occlusion test.
     Returns:
-        warp (N, N, H, W, 2) in pixels of view k, and covisible (N, N, H, W) bool (False on the diagonal).
+        warp (N, N, H, W, 2) in pixels of view k (NaN without GT depth), and covisible
+        (N, N, H, W) bool (False on the diagonal).
     """
+    from ggpt.synth.correspondence import gt_correspondences
+
     n, h, w = gt.depths.shape
-    E, K = gt.cameras.extrinsics, gt.cameras.intrinsics
-    grid = pixel_grid(h, w).reshape(1, -1, 2)
-    warp = torch.empty(n, n, h, w, 2)
+    warp = torch.full((n, n, h, w, 2), float("nan"))
     covisible = torch.zeros(n, n, h, w, dtype=torch.bool)
     for i in range(n):
-        world = unproject(grid, gt.depths[i].reshape(1, -1), E[i:i + 1], K[i:i + 1]).expand(n, -1, -1)
-        pix, z = project(world, E, K)
-        x, y = pix[..., 0], pix[..., 1]
-        inside = (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1) & (z > 0)
-        xi = x.round().clamp(0, w - 1).long()
-        yi = y.round().clamp(0, h - 1).long()
-        dk = gt.depths[torch.arange(n)[:, None], yi, xi]
-        agree = (dk > 0) & ((z - dk).abs() <= occlusion_rel * dk)
-        warp[i] = pix.reshape(n, h, w, 2)
-        covisible[i] = (inside & agree & gt.valid[i].reshape(1, -1)).reshape(n, h, w)
-        covisible[i, i] = False
+        for k in range(n):
+            if i != k:
+                warp[i, k], covisible[i, k] = gt_correspondences(
+                    gt.depths[i], gt.depths[k], gt.cameras.subset([i]), gt.cameras.subset([k]), rel_tol=occlusion_rel)
     return warp, covisible
 
 
