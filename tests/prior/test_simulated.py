@@ -89,3 +89,16 @@ def test_fill_depth_nearest_and_far():
     d = np.array([[1.0, 0.0, 2.0], [1.0, 1.0, 2.0]], np.float32)
     np.testing.assert_array_equal(fill_depth(d)[0, 1] in (1.0, 2.0), True)
     assert fill_depth(d, far_background=True)[0, 1] >= 1.5 * 2.0 * 0.9
+
+
+def test_backend_registry(gt):
+    from ggpt.prior import get_backend
+    from ggpt.types import Scene, Views
+
+    views = Views(torch.rand(3, H, W, 3), ["a", "b", "c"], [(W, H)] * 3)
+    prior = get_backend("simulated")(Scene(views, gt), "pi3", 5)
+    assert prior.points.shape == (3, H, W, 3)
+    with pytest.raises(ValueError, match="needs ground truth"):
+        get_backend("simulated")(Scene(views))
+    with pytest.raises(ValueError, match="unknown prior backend"):
+        get_backend("nope")

@@ -26,7 +26,7 @@ from torch import Tensor
 from ggpt.geometry.align import Sim3
 from ggpt.geometry.camera import depth_to_world
 from ggpt.geometry.rotation import axis_angle_to_matrix
-from ggpt.types import Cameras, GroundTruth, Prior
+from ggpt.types import Cameras, GroundTruth, Prior, Scene
 
 REFERENCE_WIDTH = 518  # pixel magnitudes below are at this width and scale with the image
 
@@ -278,3 +278,11 @@ def unproject_prior_depth(prior: Prior) -> Tensor:
     E = prior.cameras.extrinsics
     cam = prior.points @ E[:, None, :3, :3].transpose(-1, -2) + E[:, None, None, :3, 3]
     return cam[..., 2]
+
+
+def predict(scene: Scene, profile: str | SimulatedProfile = "vggt", seed: int = 0) -> Prior:
+    """The ``simulated`` prior backend: a prior for a scene that has ground truth (see ``simulate_prior``)."""
+    if scene.gt is None:
+        raise ValueError(f"prior backend 'simulated' needs ground truth (depths/, extrinsics.npy, intrinsics.npy) "
+                         f"in {scene.root or 'the scene'}")
+    return simulate_prior(scene.gt, scene.views.images, profile, seed)
