@@ -1,9 +1,18 @@
 """Sparse bundle adjustment through pycolmap (Ceres), initialised from the prior (paper Sec. 3.1, Eq. 5).
 
 Cameras and anchor points are refined jointly under a Cauchy loss on the pixel reprojection
-error; only the cameras go on to the next stage. The gauge is fixed by two cameras of the prior
-(COLMAP's TWO_CAMS_FROM_WORLD: one pose fully, one translation coordinate of a second), so the
-result stays in the prior's frame, next to the cameras of views left out of BA.
+error; only the cameras go on to the next stage. The gauge is fixed by three of the anchor
+points (COLMAP's THREE_POINTS), so the result stays in the prior's frame, next to the cameras
+of views left out of BA (see the end of this paragraph). Fixing it by two cameras instead (TWO_CAMS_FROM_WORLD: one pose and
+one translation coordinate of a second) left the scale weakly fixed when that coordinate is
+small: on the embedded sample the solve became ill-conditioned (Eigen Cholesky failures),
+depended on the thread count, and collapsed (1.7 deg / 18 cm camera error, 861 points kept by
+the DLT filters); with THREE_POINTS the same problem gives 0.24 deg / 4 mm for any thread count.
+But three fixed prior points are themselves inexact and bias the result (0.07 deg on the exact
+box room with 5 cm point noise), so a second pass from there with TWO_CAMS_FROM_WORLD, now
+well-conditioned near the optimum, finishes the solve (``BAConfig.gauges``). The three points
+move the frame a little; a similarity then puts the first adjusted camera back on its prior
+pose, with the prior's length of its widest baseline.
 
 The Cauchy scale is in pixels: COLMAP's residuals are pixel reprojection errors, and Ceres'
 CauchyLoss(a) = a² log(1 + r²/a²) down-weights residuals beyond a. With a = 1 px (the default)
@@ -47,6 +56,9 @@ class BAConfig:
     max_iterations: int = 100
     min_tracks: int = 32  # fewer tracks than this: BA is not attempted
     num_threads: int = -1
+    # pycolmap.BundleAdjustmentGauge per pass: three fixed points bring the solve into the basin,
+    # then two fixed cameras remove the bias of those (prior, hence inexact) points
+    gauges: tuple[str, ...] = ("THREE_POINTS", "TWO_CAMS_FROM_WORLD")
 
 
 @dataclass
@@ -169,22 +181,25 @@ def bundle_adjust(cameras: Cameras, points: Tensor, tracks: Tracks, views: list[
         return _failed(cameras, f"only {num_tracks} tracks seen in >= 2 views (need {config.min_tracks})",
                        num_tracks, num_obs)
     opts = ba_options(config)
-    ba_config = pycolmap.BundleAdjustmentConfig()
-    for i in views:
-        ba_config.add_image(i + 1)
-    ba_config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
-    adjuster = pycolmap.create_default_bundle_adjuster(opts, ba_config, rec)
     t0 = time.perf_counter()
-    summary = _ceres_summary(adjuster.solve())
+    init, iterations = float("nan"), 0
+    for k, gauge in enumerate(config.gauges):
+        ba_config = pycolmap.BundleAdjustmentConfig()
+        for i in views:
+            ba_config.add_image(i + 1)
+        ba_config.fix_gauge(getattr(pycolmap.BundleAdjustmentGauge, gauge))
+        summary = _ceres_summary(pycolmap.create_default_bundle_adjuster(opts, ba_config, rec).solve())
+        init = float(summary.initial_cost) if k == 0 else init
+        iterations += int(summary.num_successful_steps + summary.num_unsuccessful_steps)
     t_solve = time.perf_counter() - t0
-    init, final = float(summary.initial_cost), float(summary.final_cost)
-    iterations = int(summary.num_successful_steps + summary.num_unsuccessful_steps)
+    final = float(summary.final_cost)
     ext = cameras.extrinsics.clone()
     K = cameras.intrinsics.clone()
     for i in views:
         image = rec.image(i + 1)
         ext[i] = torch.from_numpy(cam_from_world(image)).float()
         K[i] = torch.from_numpy(intrinsics_from_colmap(rec.camera(image.camera_id))).float()
+    ext = _back_to_prior_frame(ext, cameras.extrinsics, views)
     finite = bool(torch.isfinite(ext).all() and torch.isfinite(K).all() and (K[:, 0, 0] > 0).all())
     improved = np.isfinite(final) and (final < init or final == init == 0.0)
     result = BAResult(cameras, False, init, final, iterations, num_tracks, num_obs, summary.message,
@@ -196,6 +211,25 @@ def bundle_adjust(cameras: Cameras, points: Tensor, tracks: Tracks, views: list[
     result.cameras = replace(cameras, extrinsics=ext, intrinsics=K)
     result.converged = True
     return result
+
+
+def _back_to_prior_frame(ext: Tensor, prior_ext: Tensor, views: list[int]) -> Tensor:
+    """Move BA cameras by the similarity that puts the first adjusted view back on its prior pose
+    and gives the widest adjusted baseline from it its prior length (the two-camera gauge), so the
+    cameras of views left out of BA stay consistent with the adjusted ones."""
+    from ggpt.geometry.align import Sim3
+
+    a = views[0]
+    centres = -(ext[:, :3, :3].transpose(1, 2) @ ext[:, :3, 3:])[..., 0]
+    prior_centres = -(prior_ext[:, :3, :3].transpose(1, 2) @ prior_ext[:, :3, 3:])[..., 0]
+    b = max(views[1:], key=lambda i: float((centres[i] - centres[a]).norm()))
+    base = float((centres[b] - centres[a]).norm())
+    scale = float((prior_centres[b] - prior_centres[a]).norm()) / base if base > 0 else 1.0
+    R = prior_ext[a, :3, :3].T @ ext[a, :3, :3]
+    sim = Sim3(scale, R, prior_centres[a] - scale * R @ centres[a])
+    out = ext.clone()
+    out[views] = sim.transform_extrinsics(ext[views])
+    return out
 
 
 def _failed(cameras: Cameras, why: str, num_tracks: int, num_obs: int, result: BAResult | None = None) -> BAResult:
