@@ -213,8 +213,13 @@ def run_bench(args) -> int:
     rows["ba_synthetic_8views"] = bench_ba_synthetic(config=cfg)
     rows["dlt_vs_pycolmap"] = compare_dlt_with_pycolmap(*synthetic_tracks(args.dlt_points),
                                                          colmap_points=args.colmap_points)
+    dlt = rows["dlt_vs_pycolmap"]
+    rows["summary"] = {"dlt_speedup_vs_pycolmap": dlt["speedup"], "dlt_speedup_cpu_vs_pycolmap": dlt["speedup_cpu"],
+                       "dlt_median_error_ratio_vs_pycolmap": dlt["error_ratio"]}
     if args.data:
-        rows.update(bench_scenes(args.data, cfg, args.width))
+        scenes = bench_scenes(args.data, cfg, args.width)
+        rows.update(scenes)
+        rows["summary"].update(scenes.get("mean", {}))
     print(markdown_table(rows))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
@@ -247,8 +252,49 @@ def bench_scenes(root: str | Path, config, width: int = 518) -> dict[str, dict[s
         row.update({f"prior_{k}": v for k, v in camera_errors(scene.prior.cameras, scene.gt.cameras).items()})
         row.update({f"ba_{k}": v for k, v in camera_errors(res.cameras, scene.gt.cameras).items()})
         row.update(guidance_accuracy(res, scene.gt))
+        row.update(issue_metrics(scene, matches, res, t_match))
         rows[path.name] = row
+    if rows:
+        keys = [k for k in next(iter(rows.values())) if k.startswith(SUMMARY_PREFIXES)]
+        rows["mean"] = {k: float(np.nanmean([r[k] for r in rows.values()])) for k in keys}
     return rows
+
+
+SUMMARY_PREFIXES = ("match_", "pose_auc", "xs_", "prior_accuracy", "time_")
+
+
+def issue_metrics(scene, matches, res, time_matching_s: float) -> dict[str, float]:
+    """The stage's headline numbers (percent or seconds) for one scene.
+
+    ``xs_accuracy_1cm``: share of the pixels linked to X_s whose X_s point lies within 1 cm of the
+    ground truth there, after a robust Sim3 of X_s to the ground truth on those pixels;
+    ``prior_accuracy_1cm``: the same for the prior's points at the same pixels (with their own
+    robust Sim3); ``xs_completeness_1cm``: share of ground-truth points within 1 cm of X_s
+    (nearest neighbours); ``xs_pixel_coverage``: share of all pixels linked to X_s.
+    """
+    from ggpt.eval.metrics import evaluate_sparse, first_observations, pose_auc
+    from ggpt.geometry import apply_sim3, robust_sim3
+    from ggpt.matching.bench import match_scores
+
+    gt = scene.gt
+    out = {k: v for k, v in match_scores(matches, gt).items() if k.startswith("match_")}
+    out.update({f"{k}_prior": v for k, v in pose_auc(scene.prior.cameras, gt.cameras, (1, 5)).items()})
+    out.update({f"{k}_ba": v for k, v in pose_auc(res.cameras, gt.cameras, (1, 5)).items()})
+    linked = res.guidance_mask & gt.valid
+    ref = gt.points()[linked]
+    for name, pts in (("xs", res.guidance[linked]), ("prior", scene.prior.points[linked])):
+        if len(ref) < 3:
+            out[f"{name}_accuracy_1cm"] = 0.0
+            continue
+        err = (apply_sim3(robust_sim3(pts, ref), pts) - ref).norm(dim=1)
+        out[f"{name}_accuracy_1cm"] = float((err < 0.01).float().mean() * 100)
+        out[f"{name}_accuracy_5cm"] = float((err < 0.05).float().mean() * 100)
+    view, pix = first_observations(res.obs_point, res.obs_view, res.obs_pixel, len(res.points))
+    out["xs_completeness_1cm"] = evaluate_sparse(res.points, view, pix, gt, thresholds=(0.01,))["completeness_1cm"]
+    out["xs_pixel_coverage"] = float(res.guidance_mask.float().mean() * 100)
+    out["time_matching_s"] = time_matching_s
+    out["time_total_s"] = time_matching_s + res.timings.get("time_total_s", 0.0)
+    return out
 
 
 def register_bench(sub) -> None:
