@@ -96,7 +96,7 @@ def to_reconstruction(cameras: Cameras, names: list[str], sizes: list[tuple[int,
     scales = [(s[0] / cameras.width, s[1] / cameras.height) for s in sizes]
     keypoints: list[np.ndarray] = [np.zeros((0, 2))] * n
     if points is not None and obs_view is not None:
-        ov, op, opx = obs_view.numpy(), obs_point.numpy(), obs_pixel.double().numpy()
+        ov, opx = obs_view.numpy(), obs_pixel.double().numpy()
         keypoints = []
         for i in range(n):
             sx, sy = scales[i]

@@ -138,16 +138,13 @@ def read_prior_for(scene: Scene, path: str | Path) -> Prior:
 
 
 def list_scene_dirs(root: str | Path, limit: int | None = None) -> list[Path]:
-    """Scene folders (those with an ``images/`` folder) under ``root``: itself, or its children, sorted."""
+    """``root`` itself when it is a scene folder (has ``images/``), else its scene sub-folders, sorted."""
     root = Path(root)
-    if not root.is_dir():
-        raise FileNotFoundError(f"data folder {root} does not exist")
     if (root / "images").is_dir():
         return [root]
-    dirs = sorted(p for p in root.rglob("images") if p.is_dir())
-    scenes = [d.parent for d in dirs]
+    scenes = sorted(p for p in root.iterdir() if (p / "images").is_dir()) if root.is_dir() else []
     if not scenes:
-        raise ValidationError(f"data folder {root}: no scene folders (folders with images/) found")
+        raise FileNotFoundError(f"{root}: no scene folders (a folder with images/) found")
     return scenes[:limit] if limit else scenes
 
 

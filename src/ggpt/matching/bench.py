@@ -22,6 +22,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
+from ggpt.io.scene import list_scene_dirs
 from ggpt.types import GroundTruth, Matches
 
 log = logging.getLogger(__name__)
@@ -90,17 +91,6 @@ def bench_scene(scene, config=None, thresholds: MatchThresholds | None = None) -
     return {"views": len(scene.views), **scores, "time_matching_s": elapsed, "cpu_matching_s": cpu}
 
 
-def scene_dirs(root: str | Path) -> list[Path]:
-    """``root`` itself when it is a scene folder (has ``images/``), else its scene sub-folders, sorted."""
-    root = Path(root)
-    if (root / "images").is_dir():
-        return [root]
-    found = sorted(p for p in root.iterdir() if (p / "images").is_dir()) if root.is_dir() else []
-    if not found:
-        raise FileNotFoundError(f"{root}: no scene folders (a folder with images/) found")
-    return found
-
-
 COLUMNS = [("views", "views", "{:d}"), ("match_precision_2px", "precision@2px %", "{:.1f}"),
            ("match_coverage", "coverage %", "{:.1f}"), ("median_error_px", "median err px", "{:.2f}"),
            ("time_matching_s", "time s", "{:.1f}"), ("cpu_matching_s", "CPU s", "{:.1f}")]
@@ -125,7 +115,7 @@ def run_bench(args) -> int:
 
     config = MatchConfig(matcher=args.matcher, second=args.second, device=args.device)
     rows = {}
-    for path in scene_dirs(args.data):
+    for path in list_scene_dirs(args.data):
         rows[path.name] = bench_scene(read_scene(path, target_width=args.width), config)
         log.info("matching %s: %s", path.name, rows[path.name])
     print(markdown_table(rows))

@@ -28,7 +28,7 @@ import torch
 
 from ggpt.eval.metrics import evaluate_points
 from ggpt.eval.table import markdown_table, write_json
-from ggpt.io.scene import read_scene
+from ggpt.io.scene import list_scene_dirs, read_scene
 from ggpt.refine.api import refine
 from ggpt.refine.ggpt_refiner import GGPTRefineConfig, refine_ggpt
 from ggpt.refine.synthetic_sfm import SyntheticSfMConfig, synthetic_sfm
@@ -42,10 +42,7 @@ COLUMNS = ["scene", "views", "xs_source", "num_xs", "linked_pct", "auc5_prior", 
 
 def list_scenes(data: str | Path, limit: int | None = None) -> list[Path]:
     """Scene folders under ``data`` (sorted) that hold images, ground truth and a prior."""
-    data = Path(data)
-    if not data.is_dir():
-        raise FileNotFoundError(f"bench refine: --data {data} is not a folder")
-    roots = sorted(p for p in data.iterdir() if (p / "prior.npz").is_file() and (p / "extrinsics.npy").is_file())
+    roots = [p for p in list_scene_dirs(data) if (p / "prior.npz").is_file() and (p / "extrinsics.npy").is_file()]
     if not roots:
         raise FileNotFoundError(f"bench refine: no scene folders with prior.npz and extrinsics.npy under {data}")
     return roots[:limit] if limit else roots

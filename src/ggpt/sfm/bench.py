@@ -229,16 +229,12 @@ def run_bench(args) -> int:
 
 def bench_scenes(root: str | Path, config, width: int = 518) -> dict[str, dict[str, float]]:
     """run_sfm on ``root`` or every scene folder under it (prior.npz and ground truth required), with the matcher."""
-    from ggpt.io.scene import read_scene
+    from ggpt.io.scene import list_scene_dirs, read_scene
     from ggpt.matching import match_views
     from ggpt.sfm.pipeline import run_sfm
 
     rows = {}
-    root = Path(root)
-    paths = [root] if (root / "images").is_dir() else sorted(p for p in root.iterdir() if (p / "images").is_dir())
-    if not paths:
-        raise FileNotFoundError(f"{root}: no scene folders (a folder with images/) found")
-    for path in paths:
+    for path in list_scene_dirs(root):
         scene = read_scene(path, target_width=width)
         if scene.prior is None or scene.gt is None:
             log.warning("%s: no prior.npz or no ground truth; skipped", path)
