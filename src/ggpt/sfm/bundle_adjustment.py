@@ -52,10 +52,12 @@ class BAConfig:
     refine_focal: bool = True
     refine_principal_point: bool = False
     loss_scale_px: float = 1.0  # Cauchy scale of L_r, in pixels of reprojection error (module docstring)
-    function_tolerance: float = 1e-6  # 16 s -> 3 s on 8 views x 2048 anchors, same final cost
+    # DESIGN: 1e-6 instead of Ceres' default took 16 s -> 3 s; 1e-4 (two passes) took 4.6 s -> 0.7 s
+    # on the sample and 1.6 s -> 0.4 s on indoor-4/0003 with the same pose AUC and camera errors
+    function_tolerance: float = 1e-4
     max_iterations: int = 100
     min_tracks: int = 32  # fewer tracks than this: BA is not attempted
-    num_threads: int = -1
+    num_threads: int = 1  # one Ceres thread was faster than all (2) cores here; raise on many-core machines
     # pycolmap.BundleAdjustmentGauge per pass: three fixed points bring the solve into the basin,
     # then two fixed cameras remove the bias of those (prior, hence inexact) points
     gauges: tuple[str, ...] = ("THREE_POINTS", "TWO_CAMS_FROM_WORLD")
