@@ -37,7 +37,7 @@ class DLTConfig:
     max_reproj_px: float = 4.0  # ε_reproj: drop points whose largest reprojection error is above this
     min_angle_deg: float = 3.0  # drop points whose largest pairwise triangulation angle is below this
     max_epipolar_px: float = 4.0  # drop tracks with an observation this far from the anchor's epipolar line
-    chunk_size: int = 1 << 18  # tracks per batch (bounds memory: ~1 KB per track at N = 8)
+    chunk_size: int = 1 << 13  # tracks per batch (bounds memory and stays in cache; see triangulate_dlt)
 
 
 def decompose_projection(proj: Tensor) -> tuple[Tensor, Tensor]:
@@ -70,7 +70,7 @@ def _world_normaliser(E: Tensor) -> tuple[Tensor, Tensor]:
     return c, s
 
 
-def triangulate_dlt(tracks: Tensor, visible: Tensor, proj: Tensor, chunk_size: int = 1 << 18,
+def triangulate_dlt(tracks: Tensor, visible: Tensor, proj: Tensor, chunk_size: int = 1 << 13,
                     dtype: torch.dtype = torch.float32) -> Tensor:
     """Multi-view DLT for many tracks at once.
 
@@ -78,7 +78,8 @@ def triangulate_dlt(tracks: Tensor, visible: Tensor, proj: Tensor, chunk_size: i
         tracks: (M, N, 2) pixel observations of M tracks in N views.
         visible: (M, N) bool, which observations exist.
         proj: (N, 3, 4) projection matrices K @ [R | t].
-        chunk_size: tracks per batch.
+        chunk_size: tracks per batch (8192 keeps the (4N, B) work arrays in cache: 0.26 µs a point on
+            188k tracks here, against 0.47-0.88 µs with 262k-track batches).
         dtype: precision of the solve. float32 (default) is accurate to ~1e-6 of the scene size for
             rays >= 1 degree apart and returns NaN below about 1 degree (points the angle filter drops
             anyway); use float64 for narrower baselines. The result has the dtype of ``tracks``.
