@@ -14,7 +14,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ggpt.io.colmap import write_colmap
 from ggpt.io.ply import write_ply
 from ggpt.matching import MatchConfig, match_views
 from ggpt.refine.api import refine
@@ -70,19 +69,21 @@ def reconstruct(views: Views, prior: Prior, config: PipelineConfig | None = None
 
 
 def write_outputs(result: PipelineResult, views: Views, out: str | Path) -> dict[str, Path]:
-    """Write the dense cloud, X_s, a COLMAP model and the depth maps into ``out``."""
+    """Write the dense cloud and depth maps, plus the SfM outputs of ``ggpt sfm`` (X_s PLY, COLMAP
+    model in ``sparse/``, guidance, summary), into ``out``."""
+    from ggpt.geometry.camera import transform_points
+    from ggpt.sfm.cli import write_sfm
+
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    rec, sfm = result.reconstruction, result.sfm
+    rec = result.reconstruction
+    write_sfm(out, result.sfm, [f"{n}.png" for n in views.names], views.original_sizes, extra=result.timings)
     paths = {
         "dense": write_ply(out / "dense.ply", rec.points.reshape(-1, 3).numpy(), rec.colors.reshape(-1, 3).numpy(),
                            {"confidence": rec.conf.reshape(-1).numpy()}),
-        "sparse": write_ply(out / "sfm_points.ply", sfm.points.numpy(), sfm.colors.numpy()),
-        "colmap": write_colmap(out / "colmap", sfm.cameras, [f"{n}.png" for n in views.names], views.original_sizes,
-                               sfm.points, sfm.colors, sfm.obs_point, sfm.obs_view, sfm.obs_pixel),
+        "sparse": out / "sfm_points.ply",
+        "colmap": out / "sparse",
+        "guidance": out / "guidance.npz",
     }
-    from ggpt.geometry.camera import transform_points
-
     n, h, w, _ = rec.points.shape
     depth = transform_points(rec.cameras.extrinsics, rec.points.reshape(n, -1, 3))[..., 2].reshape(n, h, w)
     np.savez_compressed(out / "depths.npz", depth=depth.numpy(), extrinsics=rec.cameras.extrinsics.numpy(),

@@ -11,6 +11,8 @@ def fmt(v) -> str:
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return "-"
     if isinstance(v, float):
+        if v != 0 and abs(v) < 0.01:
+            return f"{v:.3g}"
         return f"{v:.2f}" if abs(v) < 100 else f"{v:.1f}"
     return str(v)
 

@@ -103,9 +103,12 @@ def _resize_depth(d: np.ndarray, w: int, h: int) -> np.ndarray:
     """Nearest-neighbour resize (never mixes depths across a discontinuity)."""
     if d.shape == (h, w):
         return d
-    ys = np.clip(((np.arange(h) + 0.5) * d.shape[0] / h).astype(int), 0, d.shape[0] - 1)
-    xs = np.clip(((np.arange(w) + 0.5) * d.shape[1] / w).astype(int), 0, d.shape[1] - 1)
-    return d[ys][:, xs]
+    return d[_nearest(d.shape[0], h)][:, _nearest(d.shape[1], w)]
+
+
+def _nearest(src: int, dst: int) -> np.ndarray:
+    """Indices of the source pixels nearest to the centres of ``dst`` resampled pixels."""
+    return np.clip(((np.arange(dst) + 0.5) * src / dst).astype(int), 0, src - 1)
 
 
 def write_scene(scene: Scene, root: str | Path, image_format: str = "png", depth_dtype=np.float32,
@@ -161,8 +164,7 @@ def resize_scene(scene: Scene, width: int) -> Scene:
     interp = cv2.INTER_AREA if w < v.width else cv2.INTER_CUBIC
     imgs = np.stack([cv2.resize(im, (w, h), interpolation=interp) for im in v.images.numpy()]).clip(0, 1)
     views = Views(torch.from_numpy(imgs), list(v.names), list(v.original_sizes))
-    ys = np.clip(((np.arange(h) + 0.5) * v.height / h).astype(int), 0, v.height - 1)
-    xs = np.clip(((np.arange(w) + 0.5) * v.width / w).astype(int), 0, v.width - 1)
+    ys, xs = _nearest(v.height, h), _nearest(v.width, w)
     gt = prior = None
     if scene.gt is not None:
         gt = GroundTruth(scene.gt.depths[:, ys][:, :, xs], scene.gt.cameras.scaled(w, h))

@@ -173,31 +173,11 @@ def bench_ba_synthetic(num_views: int = 8, width: int = 518, height: int = 388, 
     return out
 
 
-def guidance_accuracy(res, gt) -> dict[str, float]:
-    """Errors of the guidance maps (X_s at its linked pixels) against ground truth, in metres.
-
-    X_s lives in the prior's frame; it is brought to the ground truth's by the robust similarity
-    of the evaluation (LO-RANSAC, 3 cm inliers; ``ggpt.geometry.robust_sim3``) fitted on the
-    linked pixels, so the errors measure X_s, not how well the cameras pin down the gauge.
-    """
-    from ggpt.geometry import apply_sim3, robust_sim3
-
-    linked = res.guidance_mask & gt.valid
-    if int(linked.sum()) < 3:
-        return {"xs_median_err_m": float("nan"), "xs_within_1cm": 0.0, "xs_within_5cm": 0.0}
-    xs, ref = res.guidance[linked], gt.points()[linked]
-    err = (apply_sim3(robust_sim3(xs, ref), xs.double()) - ref.double()).norm(dim=1)
-    return {"xs_median_err_m": float(err.median()), "xs_within_1cm": float((err < 0.01).double().mean()),
-            "xs_within_5cm": float((err < 0.05).double().mean())}
-
-
 def markdown_table(rows: dict[str, dict[str, float]]) -> str:
-    """Rows of name -> {metric: value} as a markdown table."""
-    keys = sorted({k for r in rows.values() for k in r})
-    lines = ["| run | " + " | ".join(keys) + " |", "|---" * (len(keys) + 1) + "|"]
-    for name, r in rows.items():
-        lines.append(f"| {name} | " + " | ".join(f"{r[k]:.4g}" if k in r else "" for k in keys) + " |")
-    return "\n".join(lines)
+    """Rows of name -> {metric: value} as a markdown table (``ggpt.eval.table``)."""
+    from ggpt.eval.table import markdown_table as table
+
+    return table([{"run": name, **r} for name, r in rows.items()])
 
 
 def run_bench(args) -> int:
@@ -247,7 +227,6 @@ def bench_scenes(root: str | Path, config, width: int = 518) -> dict[str, dict[s
                "num_points": len(res.points), "guided_fraction": float(res.guidance_mask.float().mean())}
         row.update({f"prior_{k}": v for k, v in camera_errors(scene.prior.cameras, scene.gt.cameras).items()})
         row.update({f"ba_{k}": v for k, v in camera_errors(res.cameras, scene.gt.cameras).items()})
-        row.update(guidance_accuracy(res, scene.gt))
         row.update(issue_metrics(scene, matches, res, t_match))
         rows[path.name] = row
     if rows:
@@ -265,7 +244,8 @@ def issue_metrics(scene, matches, res, time_matching_s: float) -> dict[str, floa
     ``xs_accuracy_1cm``: share of the pixels linked to X_s whose X_s point lies within 1 cm of the
     ground truth there, after a robust Sim3 of X_s to the ground truth on those pixels;
     ``prior_accuracy_1cm``: the same for the prior's points at the same pixels (with their own
-    robust Sim3); ``xs_completeness_1cm``: share of ground-truth points within 1 cm of X_s
+    robust Sim3; the similarity of the evaluation, LO-RANSAC with 3 cm inliers, so the errors
+    measure the points, not how well the cameras pin down the gauge); ``xs_completeness_1cm``: share of ground-truth points within 1 cm of X_s
     (nearest neighbours); ``xs_pixel_coverage``: share of all pixels linked to X_s.
     """
     from ggpt.eval.metrics import evaluate_sparse, first_observations, pose_auc
@@ -280,11 +260,14 @@ def issue_metrics(scene, matches, res, time_matching_s: float) -> dict[str, floa
     ref = gt.points()[linked]
     for name, pts in (("xs", res.guidance[linked]), ("prior", scene.prior.points[linked])):
         if len(ref) < 3:
-            out[f"{name}_accuracy_1cm"] = 0.0
+            out.update({f"{name}_accuracy_1cm": 0.0, f"{name}_accuracy_5cm": 0.0})
             continue
         err = (apply_sim3(robust_sim3(pts, ref), pts) - ref).norm(dim=1)
         out[f"{name}_accuracy_1cm"] = float((err < 0.01).float().mean() * 100)
         out[f"{name}_accuracy_5cm"] = float((err < 0.05).float().mean() * 100)
+        if name == "xs":  # the same errors in metres and fractions, as the per-scene rows always had
+            out.update({"xs_median_err_m": float(err.median()), "xs_within_1cm": out["xs_accuracy_1cm"] / 100,
+                        "xs_within_5cm": out["xs_accuracy_5cm"] / 100})
     view, pix = first_observations(res.obs_point, res.obs_view, res.obs_pixel, len(res.points))
     out["xs_completeness_1cm"] = evaluate_sparse(res.points, view, pix, gt, thresholds=(0.01,))["completeness_1cm"]
     out["xs_pixel_coverage"] = float(res.guidance_mask.float().mean() * 100)
