@@ -2,6 +2,7 @@ import math
 
 import torch
 
+from ggpt.geometry.camera import pixel_grid
 from ggpt.matching.cycle import cycle_error, sample_bilinear
 
 
@@ -66,3 +67,45 @@ def test_cycle_error_of_inverse_pair_is_zero_and_diagonal_inf():
     inside = (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)
     assert torch.allclose(err[0, 1][inside], torch.zeros(int(inside.sum())), atol=1e-5)
     assert torch.isinf(err[0, 1][~inside]).all()
+
+
+def _support_slow(warp, err, tol, cycle_px):
+    """Every pair, pixel and third view one at a time (all third views; bilinear lookup by hand)."""
+    n, _, h, w, _ = warp.shape
+    out = torch.zeros(n, n, h, w, dtype=torch.bool)
+
+    for i in range(n):
+        for k in range(n):
+            for j in range(n):
+                if len({i, j, k}) < 3:
+                    continue
+                for v in range(h):
+                    for u in range(w):
+                        x, y = warp[i, j, v, u].tolist()
+                        if not (err[i, j, v, u] < cycle_px and 0 <= x <= w - 1 and 0 <= y <= h - 1):
+                            continue
+                        e_jk = torch.where(err[j, k] < cycle_px, err[j, k], torch.full_like(err[j, k], 1e3))
+                        if _bilinear_slow(e_jk[..., None], x, y)[0] >= cycle_px:
+                            continue
+                        if (_bilinear_slow(warp[j, k], x, y) - warp[i, k, v, u]).norm() < tol:
+                            out[i, k, v, u] = True
+    return out
+
+
+def test_transitive_support_matches_the_slow_twin():
+    from ggpt.matching.cycle import transitive_support
+
+    torch.manual_seed(3)
+    n, h, w = 3, 6, 7
+    grid = pixel_grid(h, w)
+    shift = torch.tensor([[0.0, 1.0, 2.0], [-1.0, 0.0, 1.0], [-2.0, -1.0, 0.0]])
+    warp = grid.expand(n, n, h, w, 2).clone()
+    warp[..., 0] += shift[:, :, None, None]
+    warp += 0.6 * torch.randn_like(warp)  # some paths agree to 1.5 px, some do not
+    warp[0, 2, :2] = 40.0  # outside view 2
+    err = cycle_error(warp)
+    fast = transitive_support(warp, err, tol_px=1.5, max_views=6)
+    slow = _support_slow(warp, err, 1.5, 4.0)
+    assert torch.equal(fast, slow)
+    assert fast.any() and (~fast).any()
+    assert not transitive_support(warp[:2, :2], err[:2, :2]).any()  # two views: no third view

@@ -1,7 +1,8 @@
+import pytest
 import torch
 
 from ggpt.geometry.camera import pixel_grid
-from ggpt.matching import MatchConfig, match_views
+from ggpt.matching import MatchConfig, build_matcher, match_views
 
 
 def test_match_views_on_a_plane_recovers_true_shifts_despite_the_prior(plane):
@@ -35,33 +36,50 @@ def test_pairs_without_overlap_are_skipped(plane):
 
 def test_ensemble_of_two_matchers_is_no_worse(plane):
     views, prior, _, _ = plane()
-    single = match_views(views, prior, MatchConfig())
-    both = match_views(views, prior, MatchConfig(second="default"))
+    single = match_views(views, prior, MatchConfig(matcher="dis"))
+    both = match_views(views, prior, MatchConfig(matcher="dis", second="dis"))
     assert torch.equal(both.cycle_error, single.cycle_error)  # the same matcher twice: ties keep the first
     assert torch.equal(both.warp, single.warp)
 
 
-def test_cycle_weighting_of_the_certainty(plane, monkeypatch):
+def test_consistency_weighting_of_the_certainty(plane, monkeypatch):
     from ggpt.matching import base
     from ggpt.matching.base import PairMatch
+    from ggpt.matching.cycle import transitive_support
 
     class Noisy:
         """Matches the plane's true shift plus 0.5 px of noise, certainty 1."""
 
-        def __init__(self, sigma):
-            self.cycle_sigma_px = sigma
+        def __init__(self, weighting):
+            self.consistency_weighting = weighting
 
         def match(self, image_i, image_k, init=None):
             return PairMatch(init + 0.5 * torch.randn_like(init), torch.ones(init.shape[:2]))
 
     views, prior, _, _ = plane(prior_offset=0.0)
-    for name, sigma in [("plain", None), ("weighted", 1.0)]:
-        monkeypatch.setitem(base._REGISTRY, name, lambda config, s=sigma: Noisy(s))
+    for name, weighting in [("plain", False), ("weighted", True)]:
+        monkeypatch.setitem(base._REGISTRY, name, lambda config, s=weighting: Noisy(s))
+    config = MatchConfig(cycle_sigma_px=1.0, cycle_sigma_alone_px=0.5)
     torch.manual_seed(0)
     plain = match_views(views, prior, MatchConfig(matcher="plain"))
     torch.manual_seed(0)
-    weighted = match_views(views, prior, MatchConfig(matcher="weighted"))
+    weighted = match_views(views, prior, MatchConfig(matcher="weighted", cycle_sigma_px=1.0, cycle_sigma_alone_px=0.5))
     assert torch.equal(plain.warp, weighted.warp)
-    expected = plain.certainty * torch.exp(-0.5 * plain.cycle_error**2)
+    support = transitive_support(plain.warp, plain.cycle_error, config.support_px, config.support_views)
+    assert support.any() and (~support).any()
+    sigma = torch.where(support, 1.0, 0.5)
+    expected = plain.certainty * torch.exp(-0.5 * (plain.cycle_error / sigma) ** 2)
     assert torch.allclose(weighted.certainty, expected)
     assert (weighted.certainty < plain.certainty).any()
+
+
+def test_default_is_the_ensemble_of_dis_and_farneback(plane):
+    from ggpt.types import ValidationError
+
+    views, prior, _, _ = plane()
+    both = match_views(views, prior, MatchConfig())
+    dis = match_views(views, prior, MatchConfig(matcher="dis"))
+    farneback = match_views(views, prior, MatchConfig(matcher="farneback"))
+    assert torch.equal(both.cycle_error, torch.minimum(dis.cycle_error, farneback.cycle_error))
+    with pytest.raises(ValidationError, match="ensemble"):
+        build_matcher("default", MatchConfig())

@@ -38,11 +38,12 @@ class PairMatch:
 class Matcher(Protocol):
     """Anything with ``match``; see ``PairMatch`` for the output.
 
-    ``cycle_sigma_px``: None to use the certainty as given (learned matchers); a number sigma to
-    have ``match_views`` multiply it by exp(-E^2 / 2 sigma^2), E the cycle error (the default matcher).
+    ``consistency_weighting``: False to use the certainty as given (learned matchers); True when the
+    certainty is photometric only and ``match_views`` should multiply in the cycle and third-view
+    evidence (the classical matchers; see ``MatchConfig``).
     """
 
-    cycle_sigma_px: float | None
+    consistency_weighting: bool
 
     def match(self, image_i: Tensor, image_k: Tensor, init: Tensor | None = None) -> PairMatch:
         """Match view i to view k.
@@ -56,6 +57,7 @@ class Matcher(Protocol):
 
 MatcherFactory = Callable[..., Matcher]
 _REGISTRY: dict[str, MatcherFactory] = {}
+COMPOSITES = {"default": ("dis", "farneback")}  # names that stand for an ensemble (run by match_views)
 
 
 def register_matcher(name: str) -> Callable[[MatcherFactory], MatcherFactory]:
@@ -69,11 +71,19 @@ def register_matcher(name: str) -> Callable[[MatcherFactory], MatcherFactory]:
 
 
 def available_matchers() -> list[str]:
-    return sorted(_REGISTRY)
+    return sorted([*_REGISTRY, *COMPOSITES])
+
+
+def expand_matchers(name: str) -> tuple[str, ...]:
+    """The registered matchers a name stands for (itself, or the members of a composite)."""
+    if name not in _REGISTRY and name not in COMPOSITES:
+        raise ValidationError(f"unknown matcher {name!r}; expected one of {available_matchers()}")
+    return COMPOSITES.get(name, (name,))
 
 
 def build_matcher(name: str, config) -> Matcher:
     """Instantiate the matcher registered as ``name`` with a ``MatchConfig``."""
-    if name not in _REGISTRY:
-        raise ValidationError(f"unknown matcher {name!r}; expected one of {available_matchers()}")
+    members = expand_matchers(name)
+    if members != (name,):
+        raise ValidationError(f"matcher {name!r} is the ensemble {members}; build its members, or use match_views")
     return _REGISTRY[name](config)

@@ -53,3 +53,43 @@ def cycle_error(warp: Tensor) -> Tensor:
         err[i] = torch.where(inside & torch.isfinite(e), e, torch.full_like(e, float("inf")))
     err[torch.arange(n), torch.arange(n)] = float("inf")
     return err
+
+
+def transitive_support(warp: Tensor, cycle_err: Tensor, tol_px: float = 1.5, max_views: int = 6,
+                       cycle_px: float = 4.0) -> Tensor:
+    """Whether a match i -> k is confirmed through a third view: |T[j, k](T[i, j](u)) - T[i, k](u)| < tol.
+
+    A path through j counts only where both of its legs are cycle-consistent (error < ``cycle_px``).
+    For each pair the third views are the ``max_views`` ones that overlap most with both i and k
+    (share of cycle-consistent pixels), which bounds the cost at N^2 * max_views lookups.
+
+    Args:
+        warp: (N, N, H, W, 2) warps T.
+        cycle_err: (N, N, H, W) cycle errors E (inf where there is no match).
+    Returns:
+        (N, N, H, W) bool; False on the diagonal and everywhere when N < 3.
+    """
+    n, _, h, w, _ = warp.shape
+    support = torch.zeros(n, n, h, w, dtype=torch.bool, device=warp.device)
+    if n < 3:
+        return support
+    consistent = cycle_err < cycle_px
+    overlap = consistent.float().mean(dim=(2, 3))  # (N, N)
+    # channels-first legs (x, y, cycle error) of every pair, built once
+    legs = torch.cat([warp.permute(0, 1, 4, 2, 3),
+                      torch.where(consistent, cycle_err, torch.full_like(cycle_err, 1e3))[:, :, None]], dim=2)
+    for i in range(n):
+        for k in range(n):
+            if i == k:
+                continue
+            score = torch.minimum(overlap[i], overlap[:, k])
+            score[[i, k]] = 0.0
+            thirds = [j for j in torch.argsort(score, descending=True)[:max_views].tolist() if score[j] > 0]
+            if not thirds:
+                continue
+            # T[j, k] and its cycle error looked up at T[i, j](u), all third views j in one call
+            second, inside = _sample_channels_first(legs[thirds, k], warp[i, thirds])  # (J, 3, H, W), (J, H, W)
+            ok = inside & consistent[i, thirds] & (second[:, 2] < cycle_px)
+            close = (second[:, :2] - legs[i, k, None, :2]).square().sum(dim=1) < tol_px * tol_px
+            support[i, k] = (ok & close).any(dim=0)
+    return support

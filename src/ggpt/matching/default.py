@@ -1,19 +1,21 @@
-"""The weights-free default matcher: prior-initialised DIS optical flow with photometric certainty.
+"""The weights-free default matchers: prior-initialised optical flow with photometric certainty.
 
-For an ordered pair (i, k) with an initial warp P (the prior's points of view i projected into
-view k):
+Two flows are registered, ``dis`` (OpenCV DIS on the gray images) and ``farneback`` (OpenCV
+Farneback polynomial expansion on local-contrast-normalised images, which keeps faint texture
+such as painted walls); the stage's ``default`` runs both and keeps, per pixel, the one with the
+smaller cycle error (``ggpt.matching.stage``). For an ordered pair (i, k) with an initial warp P
+(the prior's points of view i projected into view k) each of them:
 
-1. warp image k into the frame of view i along P, so that what is left to find is a small,
+1. warps image k into the frame of view i along P, so that what is left to find is a small,
    locally translational residual even under perspective and scale change;
-2. remove the residual's global part (the prior's camera error shifts everything alike) by phase
+2. removes the residual's global part (the prior's camera error shifts everything alike) by phase
    correlation of image i and the warped image k: a shift s in view i becomes P <- P + J s, with J
    the median Jacobian of P (so P needs no extrapolation beyond the image border);
-3. find the remaining residual flow r with OpenCV's DIS optical flow (coarse to fine) and
-   compose: T(u) = P(u + r(u));
-4. certainty from photometric agreement: NCC of the windows of image i and image k sampled at T,
-   times a texture weight (flat windows match anything), zero outside view k; ``match_views``
-   then folds in forward-backward agreement, C * exp(-E^2 / 2 sigma^2) with E the cycle error
-   (most wrong matches that look right are 2-5 px near misses, which the cycle error exposes).
+3. finds the remaining residual flow r coarse to fine and composes: T(u) = P(u + r(u));
+4. returns a photometric certainty: NCC of the windows of image i and image k sampled at T,
+   times a texture weight (flat windows match anything), zero outside view k. ``match_views``
+   then folds in the geometric evidence, the cycle error and the agreement with paths through
+   third views (most wrong matches that look right are 2-5 px near misses, which those expose).
 
 The prior only seeds the search: the returned position is where the images agree, not where the
 prior points. Without a prior the initial warp is the identity.
@@ -29,12 +31,12 @@ import torch
 from torch import Tensor
 
 from ggpt.matching.base import PairMatch, register_matcher
-from ggpt.matching.photometric import local_ncc, remap, to_gray_u8
+from ggpt.matching.photometric import enhance, local_ncc, remap, to_gray, to_gray_u8
 
 
 @dataclass
-class DISMatcherConfig:
-    """Options of the default matcher (OpenCV DIS optical flow + NCC certainty)."""
+class FlowMatcherConfig:
+    """Options of a classical flow matcher (``flow``: OpenCV DIS or Farneback) with NCC certainty."""
 
     finest_scale: int = 0  # DIS pyramid level of the output (0 = full working resolution)
     patch_size: int = 8
@@ -47,14 +49,27 @@ class DISMatcherConfig:
     ncc_radius: int = 7  # certainty window half-size (15 x 15)
     ncc_floor: float = 0.3  # NCC at (or below) which the certainty is zero; 1 maps to one
     texture_std: float = 0.01  # gray-level std (of [0, 1]) at which the texture weight is one half
-    cycle_sigma_px: float = 1.0  # match_views multiplies C by exp(-E^2 / 2 sigma^2), E the cycle error
+    certainty_power: float = 0.5  # certainty = (photometric agreement x texture) ** power (chosen on the dev split)
+    enhance: bool = False  # match local-contrast-normalised images (faint texture) instead of raw gray
+    noise_sigma: float = 1.5  # enhancement: Gaussian against per-image sensor noise (px)
+    context_sigma: float = 8.0  # enhancement: local mean / std window (px)
+    contrast_floor: float = 0.002  # enhancement: std floor (gray levels of [0, 1])
+    certainty_on_smoothed: bool = False  # NCC of the noise-smoothed images (else the raw ones)
+    flow: str = "dis"  # residual flow: "dis" (OpenCV DIS) or "farneback" (polynomial expansion)
+    farneback_window: int = 31
+    farneback_levels: int = 3
+    farneback_iterations: int = 5
+    farneback_poly_n: int = 7
+    farneback_poly_sigma: float = 1.5
 
 
-class DISMatcher:
-    """Prior-initialised DIS optical flow; see the module docstring."""
+class FlowMatcher:
+    """Prior-initialised optical flow (DIS or Farneback); see the module docstring."""
 
-    def __init__(self, config: DISMatcherConfig | None = None) -> None:
-        self.config = config or DISMatcherConfig()
+    consistency_weighting = True  # the certainty is photometric only: match_views adds the geometric evidence
+
+    def __init__(self, config: FlowMatcherConfig | None = None) -> None:
+        self.config = config or FlowMatcherConfig()
         c = self.config
         dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
         dis.setFinestScale(c.finest_scale)
@@ -66,7 +81,6 @@ class DISMatcher:
         dis.setUseSpatialPropagation(True)
         self._dis = dis
         self._window: np.ndarray | None = None
-        self.cycle_sigma_px = self.config.cycle_sigma_px
 
     def match(self, image_i: Tensor, image_k: Tensor, init: Tensor | None = None) -> PairMatch:
         """Match view i to view k; ``init`` (H, W, 2) is the starting warp in pixels of view k."""
@@ -76,14 +90,30 @@ class DISMatcher:
         grid = np.stack(np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32)), axis=-1)
         warp = grid.copy() if init is None else init.detach().cpu().numpy().astype(np.float32)
         warp = np.nan_to_num(warp, nan=-1.0, posinf=-1.0, neginf=-1.0)
-        gray_a, gray_b = to_gray_u8(a), to_gray_u8(b)
-        if self.config.global_shift:
+        c = self.config
+        if c.enhance:
+            fa, fb = to_gray(a), to_gray(b)
+            gray_a, gray_b = (enhance(f, c.noise_sigma, c.context_sigma, c.contrast_floor) for f in (fa, fb))
+        else:
+            gray_a, gray_b = to_gray_u8(a), to_gray_u8(b)
+        if c.global_shift:
             warp = self._shift(gray_a, gray_b, warp, grid)
-        for _ in range(1 + self.config.passes):
-            residual = self._dis.calc(gray_a, remap(gray_b, warp), None)
+        for _ in range(1 + c.passes):
+            residual = self._residual(gray_a, remap(gray_b, warp))
             warp = remap(warp, grid + residual)
-        certainty = self._certainty(gray_a, gray_b, warp)
+        if c.certainty_on_smoothed:
+            sa, sb = (cv2.GaussianBlur(to_gray(x), (0, 0), c.noise_sigma) for x in (a, b))
+            certainty = self._certainty(sa * 255.0, sb * 255.0, warp)
+        else:
+            certainty = self._certainty(to_gray_u8(a), to_gray_u8(b), warp)
         return PairMatch(torch.from_numpy(warp), torch.from_numpy(certainty))
+
+    def _residual(self, gray_a: np.ndarray, warped_b: np.ndarray) -> np.ndarray:
+        c = self.config
+        if c.flow == "farneback":
+            return cv2.calcOpticalFlowFarneback(gray_a, warped_b, None, 0.5, c.farneback_levels, c.farneback_window,
+                                                c.farneback_iterations, c.farneback_poly_n, c.farneback_poly_sigma, 0)
+        return self._dis.calc(gray_a, warped_b, None)
 
     def _shift(self, gray_a: np.ndarray, gray_b: np.ndarray, warp: np.ndarray, grid: np.ndarray) -> np.ndarray:
         """P + J s, with s the phase-correlation shift from image i to image k warped along P."""
@@ -108,9 +138,19 @@ class DISMatcher:
         texture = std**2 / (std**2 + c.texture_std**2)
         x, y = warp[..., 0], warp[..., 1]
         inside = (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)
-        return (photo * texture * inside).astype(np.float32)
+        return ((photo * texture) ** c.certainty_power * inside).astype(np.float32)
 
 
-@register_matcher("default")
-def _build_default(config) -> DISMatcher:
-    return DISMatcher(config.default)
+def farneback_config() -> FlowMatcherConfig:
+    """The ``farneback`` member of the default ensemble: contrast-normalised images, wide windows."""
+    return FlowMatcherConfig(flow="farneback", enhance=True, farneback_window=45, farneback_levels=4)
+
+
+@register_matcher("dis")
+def _build_dis(config) -> FlowMatcher:
+    return FlowMatcher(config.dis)
+
+
+@register_matcher("farneback")
+def _build_farneback(config) -> FlowMatcher:
+    return FlowMatcher(config.farneback)

@@ -12,6 +12,27 @@ def to_gray_u8(image: np.ndarray) -> np.ndarray:
     return np.clip(gray * 255.0 + 0.5, 0, 255).astype(np.uint8)
 
 
+def to_gray(image: np.ndarray) -> np.ndarray:
+    """(H, W, 3) float RGB in [0, 1] -> (H, W) float32 luminance in [0, 1]."""
+    return (image @ np.array([0.299, 0.587, 0.114], dtype=np.float32)).astype(np.float32)
+
+
+def enhance(gray: np.ndarray, noise_sigma: float, context_sigma: float, floor: float) -> np.ndarray:
+    """Local contrast normalisation for matching faint texture: (H, W) float in [0, 1] -> uint8.
+
+    A Gaussian of ``noise_sigma`` px removes the per-image sensor noise (it does not repeat between
+    views, the surface texture does); the result minus its local mean (Gaussian of ``context_sigma``)
+    is divided by the local standard deviation, floored at ``floor`` (gray levels of [0, 1]) so that
+    truly flat regions are not blown up to noise, and mapped to uint8 around 128 (+-3 std saturate).
+    """
+    g = cv2.GaussianBlur(gray, (0, 0), noise_sigma) if noise_sigma > 0 else gray
+    mean = cv2.GaussianBlur(g, (0, 0), context_sigma)
+    d = g - mean
+    std = np.sqrt(np.maximum(cv2.GaussianBlur(d * d, (0, 0), context_sigma), 0.0))
+    z = d / np.maximum(std, floor)
+    return np.clip(128.0 + z * (127.0 / 3.0) + 0.5, 0, 255).astype(np.uint8)
+
+
 def remap(image: np.ndarray, warp: np.ndarray, border: int = cv2.BORDER_REPLICATE) -> np.ndarray:
     """Bilinear lookup ``image[warp]``.
 

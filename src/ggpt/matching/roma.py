@@ -40,7 +40,7 @@ def _pair_match(warp_b: Tensor, certainty: Tensor, height: int, width: int) -> P
 class RoMaMatcher:
     """RoMa (v1, ``romatch``) at ``upsample_res``; the initial warp is ignored."""
 
-    cycle_sigma_px = None
+    consistency_weighting = False
 
     def __init__(self, device: str = "cpu", width: int = 1920) -> None:
         try:
@@ -66,7 +66,7 @@ class RoMaMatcher:
 class RoMaV2Matcher:
     """RoMa v2 (``romav2``); the initial warp is ignored."""
 
-    cycle_sigma_px = None
+    consistency_weighting = False
 
     def __init__(self, device: str = "cpu") -> None:
         try:

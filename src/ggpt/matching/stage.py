@@ -7,9 +7,9 @@ from dataclasses import dataclass, field
 
 import torch
 
-from ggpt.matching.base import build_matcher
-from ggpt.matching.cycle import cycle_error
-from ggpt.matching.default import DISMatcherConfig
+from ggpt.matching.base import build_matcher, expand_matchers
+from ggpt.matching.cycle import cycle_error, transitive_support
+from ggpt.matching.default import FlowMatcherConfig, farneback_config
 from ggpt.matching.ensemble import ensemble
 from ggpt.matching.prior_flow import prior_warps
 from ggpt.types import Matches, Prior, ValidationError, Views
@@ -23,15 +23,28 @@ UNMATCHED = -1.0  # warp value (x = y = -1, outside every image) of pairs that w
 class MatchConfig:
     """Options of ``match_views``.
 
-    ``matcher`` names the backend (``default``, ``roma``, ``romav2``, ``ufm``); with ``second`` set,
-    both run and are ensembled by the smaller cycle error (supplementary C.1, RoMa + UFM there).
+    ``matcher`` names the backend (``default`` = ``dis`` + ``farneback``, or ``roma``, ``romav2``,
+    ``ufm``); with ``second`` set, both run and are ensembled by the smaller cycle error
+    (supplementary C.1, RoMa + UFM there).
+
+    The classical matchers return a photometric certainty only; the stage multiplies it by
+    exp(-E^2 / 2 sigma^2), E the cycle error, with sigma = ``cycle_sigma_px`` where a path through
+    a third view confirms the match to ``support_px`` and ``cycle_sigma_alone_px`` where none does
+    (with two views there is no third view and ``cycle_sigma_px`` applies everywhere). The sigmas
+    and the matchers' ``certainty_power`` were chosen on the ``dev`` synthetic split (``ggpt synth
+    benchmark --split dev``: 91.2 % precision at 35.9 % coverage there), never on the evaluation splits.
     """
 
     matcher: str = "default"
     second: str | None = None
     min_overlap: float = 0.05  # pairs where fewer of view i's prior points land in view k are skipped
     device: str = "cpu"  # for learned matchers
-    default: DISMatcherConfig = field(default_factory=DISMatcherConfig)
+    cycle_sigma_px: float = 0.9
+    cycle_sigma_alone_px: float = 0.15
+    support_px: float = 1.5
+    support_views: int = 6  # third views tried per pair (the most overlapping ones)
+    dis: FlowMatcherConfig = field(default_factory=FlowMatcherConfig)
+    farneback: FlowMatcherConfig = field(default_factory=farneback_config)
     roma_width: int = 1920  # RoMa upsampling width (supplementary C.1: full-HD inputs)
     ufm_model: str = "infinity1096/UFM-Refine"  # supplementary C.1
 
@@ -46,7 +59,8 @@ def match_views(views: Views, prior: Prior | None, config: MatchConfig | None = 
         config: which matcher(s) and options.
     Returns:
         Matches with warp (N, N, H, W, 2), certainty (N, N, H, W) and cycle error (N, N, H, W);
-        for matchers with ``cycle_sigma_px`` the certainty includes exp(-E^2 / 2 sigma^2).
+        where a classical matcher won, the certainty includes the cycle and third-view evidence
+        (see ``MatchConfig``).
         Pairs that were not matched (and the diagonal) have certainty 0, cycle error inf and
         warp (-1, -1).
     """
@@ -54,13 +68,32 @@ def match_views(views: Views, prior: Prior | None, config: MatchConfig | None = 
     if prior is not None and tuple(prior.points.shape[:3]) != (len(views), views.height, views.width):
         raise ValidationError(f"match_views: prior point maps {tuple(prior.points.shape[:3])} do not match "
                               f"views {(len(views), views.height, views.width)}")
-    result = _match_all(views, prior, config.matcher, config)
-    if config.second:
-        result = ensemble(result, _match_all(views, prior, config.second, config))
+    names = [m for name in (config.matcher, config.second) if name for m in expand_matchers(name)]
+    result, weighted = _match_all(views, prior, names[0], config)
+    for name in names[1:]:
+        other, other_weighted = _match_all(views, prior, name, config)
+        take2 = other.cycle_error < result.cycle_error
+        result = ensemble(result, other)
+        weighted = torch.where(take2, other_weighted, weighted)
+    if weighted.any():
+        result = _consistency_weighting(result, weighted, config)
     return result
 
 
-def _match_all(views: Views, prior: Prior | None, name: str, config: MatchConfig) -> Matches:
+def _consistency_weighting(m: Matches, weighted, config: MatchConfig) -> Matches:
+    """C <- C * exp(-E^2 / 2 sigma^2) where ``weighted``; sigma by third-view support (``MatchConfig``)."""
+    if len(m) < 3:
+        sigma = torch.full_like(m.cycle_error, config.cycle_sigma_px)
+    else:
+        support = transitive_support(m.warp, m.cycle_error, config.support_px, config.support_views)
+        sigma = torch.where(support, config.cycle_sigma_px, config.cycle_sigma_alone_px)
+    factor = torch.exp(-0.5 * (m.cycle_error / sigma) ** 2)
+    return Matches(warp=m.warp, certainty=torch.where(weighted, m.certainty * factor, m.certainty),
+                   cycle_error=m.cycle_error)
+
+
+def _match_all(views: Views, prior: Prior | None, name: str, config: MatchConfig):
+    """One matcher over all overlapping ordered pairs: Matches and, per pixel, whether the stage weights it."""
     matcher = build_matcher(name, config)
     n, h, w = len(views), views.height, views.width
     warp = torch.full((n, n, h, w, 2), UNMATCHED)
@@ -80,8 +113,5 @@ def _match_all(views: Views, prior: Prior | None, name: str, config: MatchConfig
                                       f"views {i} -> {k}; expected {(h, w, 2)}")
             warp[i, k] = pair.warp.float().cpu()
             certainty[i, k] = pair.certainty.float().cpu().clamp(0.0, 1.0)
-    err = cycle_error(warp)
-    sigma = getattr(matcher, "cycle_sigma_px", None)
-    if sigma:
-        certainty = certainty * torch.exp(-0.5 * (err / sigma) ** 2)
-    return Matches(warp=warp, certainty=certainty, cycle_error=err)
+    weighted = torch.full((n, n, h, w), bool(getattr(matcher, "consistency_weighting", False)))
+    return Matches(warp=warp, certainty=certainty, cycle_error=cycle_error(warp)), weighted

@@ -24,7 +24,7 @@ UFM_REFINE = "infinity1096/UFM-Refine"
 class UFMMatcher:
     """UFM at the views' resolution (it resizes internally); the initial warp is ignored."""
 
-    cycle_sigma_px = None
+    consistency_weighting = False
 
     def __init__(self, device: str = "cpu", model: str = UFM_REFINE) -> None:
         try:

@@ -99,30 +99,32 @@ def triangulate_dlt(tracks: Tensor, visible: Tensor, proj: Tensor, chunk_size: i
     basis = _view_bases(E).permute(2, 1, 0).reshape(10, 4 * n).to(dtype)  # (10, 4N) upper-triangle rows
     # (3, 3N): g = Σ (x b1 + y b2) e3 - b1 e1 - b2 e2 for the refinement step, feature-major like ``feats``
     rhs_basis = E[:, [2, 0, 1], :3].permute(2, 1, 0).reshape(3, 3 * n).to(dtype)
-    E_flat = E.permute(2, 1, 0).reshape(4, 3 * n).to(dtype)  # X̃ᵀ @ E_flat = the 3 rows of every view at X̃
     Kinv = torch.linalg.inv(K)[:, :2, :, None].to(dtype)  # (N, 2, 3, 1); K^-1 is affine in (x, y)
     c, s = c.to(dtype), s.to(dtype)
+    E_rows = E.permute(1, 0, 2).reshape(3 * n, 4).to(dtype)  # (3N, 4): row r * N + v is row r of view v
+    # component-major layouts, (2, N, M) and (N, M), made once: every elementwise op below runs on contiguous rows
+    uv_all = tracks.to(dtype).permute(2, 1, 0).contiguous()
+    w_all = visible.T.to(dtype).contiguous()
+    enough = visible.sum(1) >= 2
     out = torch.empty(m, 3, dtype=tracks.dtype, device=tracks.device)
     for a in range(0, m, chunk_size):
         b = min(a + chunk_size, m)
-        # component-major layout (2, N, B): every elementwise op below runs on contiguous rows
-        uv = tracks[a:b].to(dtype).permute(2, 1, 0)
+        uv, w = uv_all[:, :, a:b], w_all[:, a:b]
         x = Kinv[:, 0, 0] * uv[0] + Kinv[:, 0, 1] * uv[1] + Kinv[:, 0, 2]
         y = Kinv[:, 1, 1] * uv[1] + Kinv[:, 1, 2]
-        w = visible[a:b].T.to(dtype)
         wx, wy = w * x, w * y
         feats = torch.stack([wx * x + wy * y, -wx, -wy, w]).reshape(4 * n, b - a)  # (4N, B), view-major inside
         ata = basis @ feats  # (10, B): upper triangle of Σ AᵀA for every track
         adj, det = _adjugate(ata)
-        X = -_apply(adj, det, ata[[3, 6, 8]])
+        X = -_apply(adj, det, ata[[3, 6, 8]])  # (3, B)
         # one step of iterative refinement: the rows' values at X (small residuals, computed directly rather
         # than as a difference of large sums) recover the digits the normal equations lose in float32
-        q = (torch.cat([X, torch.ones_like(X[:, :1])], 1) @ E_flat).reshape(b - a, 3, n).permute(1, 2, 0)
+        q = torch.addmm(E_rows[:, 3:], E_rows[:, :3], X).reshape(3, n, b - a)  # (3, N, B)
         b1, b2 = x * q[2] - q[0], y * q[2] - q[1]  # (N, B)
         h = torch.stack([wx * b1 + wy * b2, -w * b1, -w * b2]).reshape(3 * n, b - a)
         X = X - _apply(adj, det, rhs_basis @ h)
-        X = torch.where((visible[a:b].sum(1) >= 2)[:, None], X, torch.full_like(X, torch.nan))
-        out[a:b] = (X * s + c).to(tracks.dtype)
+        X = torch.where(enough[a:b], X, torch.full_like(X, torch.nan))
+        out[a:b] = (X.T * s + c).to(tracks.dtype)
     return out
 
 
@@ -157,10 +159,11 @@ def _adjugate(ata: Tensor) -> tuple[Tensor, Tensor]:
 
 
 def _apply(adj: Tensor, det: Tensor, g: Tensor) -> Tensor:
-    """(B, 3) S^-1 g from the adjugate (6, B), determinant (B,) and right-hand sides (3, B)."""
+    """(3, B) S^-1 g from the adjugate (6, B), determinant (B,) and right-hand sides (3, B)."""
     c00, c01, c02, c11, c12, c22 = adj
+    inv_det = 1.0 / det
     return torch.stack([c00 * g[0] + c01 * g[1] + c02 * g[2], c01 * g[0] + c11 * g[1] + c12 * g[2],
-                        c02 * g[0] + c12 * g[1] + c22 * g[2]], dim=-1) / det[:, None]
+                        c02 * g[0] + c12 * g[1] + c22 * g[2]]) * inv_det
 
 
 def reprojection_errors(points: Tensor, pixels: Tensor, visible: Tensor, proj: Tensor) -> tuple[Tensor, Tensor]:

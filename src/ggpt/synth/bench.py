@@ -27,6 +27,7 @@ log = logging.getLogger(__name__)
 VIEW_COUNTS = (4, 8, 16)
 BENCH_FAMILIES = ("indoor", "outdoor", "object")
 METRICS = ("auc5", "auc10", "pose_auc5")
+SPLITS = ("bench", "dev")  # seed streams: the evaluation splits, and a disjoint one to tune on
 
 
 @dataclass(frozen=True)
@@ -40,6 +41,7 @@ class Job:
     source: str = ""
     start: int = 0
     stride: int = 1
+    split: str = "bench"  # seed stream: "bench" (the evaluation splits) or "dev" (for tuning, disjoint seeds)
 
 
 def _init_worker() -> None:
@@ -86,7 +88,7 @@ def run_job(job: Job) -> tuple[Job, dict]:
         seq = Sequence(Scene(views, gt, priors["vggt"]), priors, "real", seed)
         meta = {"source": job.source, "frames": frames}
     else:
-        seed = hash_seed("bench", job.family, job.num_views, job.index)
+        seed = hash_seed(job.split, job.family, job.num_views, job.index)
         seq = render_sequence(job.family, job.num_views, seed)
         meta = {}
     scores = _score(seq.scene.gt, seq.priors)
@@ -108,8 +110,11 @@ def _rescore(root: Path, info: dict, version: int) -> dict:
 
 
 def benchmark_jobs(out: Path, sequences: int, hololens: Path | None, families=BENCH_FAMILIES,
-                   view_counts=VIEW_COUNTS) -> list[Job]:
-    jobs = [Job(f, n, i, str(out / f"{f}-{n}" / f"{i:04d}")) for n in sorted(view_counts, reverse=True)
+                   view_counts=VIEW_COUNTS, split: str = "bench") -> list[Job]:
+    """The jobs of a benchmark folder; ``split="dev"`` draws other seeds (a tuning set, never evaluated on)."""
+    if split not in SPLITS:
+        raise ValueError(f"benchmark_jobs: split {split!r} is not one of {SPLITS}")
+    jobs = [Job(f, n, i, str(out / f"{f}-{n}" / f"{i:04d}"), split=split) for n in sorted(view_counts, reverse=True)
             for f in families for i in range(sequences)]
     if hololens is not None:
         from ggpt.synth.importer import read_rgbd, window_starts

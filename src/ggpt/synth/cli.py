@@ -27,6 +27,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hololens", type=Path, default=HOLOLENS, help="real RGB-D sequence for the hololens-N splits")
     p.add_argument("--no-hololens", action="store_true", help="skip the real-image splits")
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--split", choices=["bench", "dev"], default="bench",
+                   help="'dev' draws disjoint seeds: a set to tune thresholds on, never the evaluation splits")
     p.set_defaults(func=run_benchmark)
 
     p = ss.add_parser("train", help="write indoor training sequences (4 to 16 views), sharded and resumable")
@@ -66,7 +68,7 @@ def run_benchmark(args: argparse.Namespace) -> int:
     if hololens is not None and not hololens.exists():
         raise FileNotFoundError(f"real sequence {hololens} does not exist (pass --no-hololens to skip it)")
     t0 = time.time()
-    jobs = benchmark_jobs(args.out, sequences, hololens, tuple(args.families), tuple(args.views))
+    jobs = benchmark_jobs(args.out, sequences, hololens, tuple(args.families), tuple(args.views), args.split)
     results = run_jobs(jobs, args.workers, "benchmark")
     cal = calibration(results)
     wall = time.time() - t0
