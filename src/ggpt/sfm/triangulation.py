@@ -96,24 +96,26 @@ def triangulate_dlt(tracks: Tensor, visible: Tensor, proj: Tensor, chunk_size: i
     T[:3, :3] *= s
     T[:3, 3] = c
     E = E @ T  # cameras of the normalised world X' = (X - c) / s
-    basis = _view_bases(E).permute(2, 1, 0).reshape(10, 4 * n).to(dtype)  # (10, 4N) upper-triangle rows
+    sign = torch.tensor([1.0, -1.0, -1.0, 1.0], dtype=E.dtype, device=E.device)[:, None]
+    # (10, 4N) upper-triangle rows, for the features [x² + y², x, y, 1] (the minus signs live here)
+    basis = (_view_bases(E) * sign).permute(2, 1, 0).reshape(10, 4 * n).to(dtype)
     # (3, 3N): g = Σ (x b1 + y b2) e3 - b1 e1 - b2 e2 for the refinement step, feature-major like ``feats``
-    rhs_basis = E[:, [2, 0, 1], :3].permute(2, 1, 0).reshape(3, 3 * n).to(dtype)
+    rhs_basis = (E[:, [2, 0, 1], :3] * sign[:3]).permute(2, 1, 0).reshape(3, 3 * n).to(dtype)
     Kinv = torch.linalg.inv(K)[:, :2, :, None].to(dtype)  # (N, 2, 3, 1); K^-1 is affine in (x, y)
     c, s = c.to(dtype), s.to(dtype)
     E_rows = E.permute(1, 0, 2).reshape(3 * n, 4).to(dtype)  # (3N, 4): row r * N + v is row r of view v
-    # component-major layouts, (2, N, M) and (N, M), made once: every elementwise op below runs on contiguous rows
-    uv_all = tracks.to(dtype).permute(2, 1, 0).contiguous()
-    w_all = visible.T.to(dtype).contiguous()
-    enough = visible.sum(1) >= 2
     out = torch.empty(m, 3, dtype=tracks.dtype, device=tracks.device)
+    flat = tracks.reshape(m, 2 * n)
     for a in range(0, m, chunk_size):
         b = min(a + chunk_size, m)
-        uv, w = uv_all[:, :, a:b], w_all[:, a:b]
+        # component-major layouts (2, N, B) and (N, B), transposed a cache-sized chunk at a time:
+        # every elementwise op below runs on contiguous rows
+        uv = flat[a:b].T.to(dtype).contiguous().reshape(n, 2, b - a).transpose(0, 1)
+        w = visible[a:b].to(dtype).T.contiguous()
         x = Kinv[:, 0, 0] * uv[0] + Kinv[:, 0, 1] * uv[1] + Kinv[:, 0, 2]
         y = Kinv[:, 1, 1] * uv[1] + Kinv[:, 1, 2]
         wx, wy = w * x, w * y
-        feats = torch.stack([wx * x + wy * y, -wx, -wy, w]).reshape(4 * n, b - a)  # (4N, B), view-major inside
+        feats = torch.stack([wx * x + wy * y, wx, wy, w]).reshape(4 * n, b - a)  # (4N, B); signs are in ``basis``
         ata = basis @ feats  # (10, B): upper triangle of Σ AᵀA for every track
         adj, det = _adjugate(ata)
         X = -_apply(adj, det, ata[[3, 6, 8]])  # (3, B)
@@ -121,9 +123,9 @@ def triangulate_dlt(tracks: Tensor, visible: Tensor, proj: Tensor, chunk_size: i
         # than as a difference of large sums) recover the digits the normal equations lose in float32
         q = torch.addmm(E_rows[:, 3:], E_rows[:, :3], X).reshape(3, n, b - a)  # (3, N, B)
         b1, b2 = x * q[2] - q[0], y * q[2] - q[1]  # (N, B)
-        h = torch.stack([wx * b1 + wy * b2, -w * b1, -w * b2]).reshape(3 * n, b - a)
+        h = torch.stack([wx * b1 + wy * b2, w * b1, w * b2]).reshape(3 * n, b - a)  # signs in ``rhs_basis``
         X = X - _apply(adj, det, rhs_basis @ h)
-        X = torch.where(enough[a:b], X, torch.full_like(X, torch.nan))
+        X = torch.where(w.sum(0) >= 2, X, torch.full_like(X, torch.nan))
         out[a:b] = (X.T * s + c).to(tracks.dtype)
     return out
 
