@@ -280,7 +280,8 @@ def register_bench(sub) -> None:
     p = sub.add_parser("sfm", help="SfM stage: BA accuracy/time, DLT vs pycolmap speed-up and error ratio")
     p.add_argument("--data", help="folder of scene folders (images/, prior.npz, GT) to run the whole stage on")
     p.add_argument("--json", help="write the measurements here")
-    p.add_argument("--dlt-points", type=int, default=20000, help="tracks for the DLT comparison")
+    p.add_argument("--dlt-points", type=int, default=200000,
+                   help="tracks for the DLT comparison (an 8-view scene triangulates 0.4-1.2 M)")
     p.add_argument("--colmap-points", type=int, default=2000, help="of which pycolmap triangulates this many")
     p.add_argument("--loss-scale", type=float, default=1.0, help="Cauchy scale of BA in pixels")
     p.add_argument("--width", type=int, default=518, help="working width of the scenes (the prior's)")
