@@ -64,3 +64,22 @@ def test_certainty_is_low_where_images_disagree(texture, flow):
     b = texture(H, W, seed=2)
     out = FlowMatcher(FLOWS[flow]()).match(torch.from_numpy(a), torch.from_numpy(b), None)
     assert (out.certainty > 0.1).float().mean() < 0.1
+
+
+def test_unknown_flow_is_refused():
+    with pytest.raises(ValueError, match="farneback"):
+        FlowMatcher(FlowMatcherConfig(flow="lucas-kanade"))
+
+
+def test_contrast_normalisation_ignores_gain_and_offset_and_keeps_faint_texture(texture):
+    from ggpt.matching.photometric import enhance, to_gray
+
+    gray = to_gray(texture(H, W))
+    faint = 0.5 + 0.01 * (gray - gray.mean())  # a 1 % contrast copy, like a painted wall
+    a = enhance(gray, 1.0, 8.0, 1e-4).astype(np.float32)
+    b = enhance(0.3 + 0.7 * gray, 1.0, 8.0, 1e-4).astype(np.float32)
+    c = enhance(faint, 1.0, 8.0, 1e-4).astype(np.float32)
+    assert np.abs(a - b).max() <= 1.0  # uint8 rounding only
+    assert np.corrcoef(a.ravel(), c.ravel())[0, 1] > 0.99
+    flat = enhance(np.full((H, W), 0.5, np.float32), 1.0, 8.0, 0.002)
+    assert (flat == 128).all()  # no texture is invented where there is none

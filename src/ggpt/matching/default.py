@@ -54,7 +54,6 @@ class FlowMatcherConfig:
     noise_sigma: float = 1.5  # enhancement: Gaussian against per-image sensor noise (px)
     context_sigma: float = 8.0  # enhancement: local mean / std window (px)
     contrast_floor: float = 0.002  # enhancement: std floor (gray levels of [0, 1])
-    certainty_on_smoothed: bool = False  # NCC of the noise-smoothed images (else the raw ones)
     flow: str = "dis"  # residual flow: "dis" (OpenCV DIS) or "farneback" (polynomial expansion)
     farneback_window: int = 31
     farneback_levels: int = 3
@@ -71,6 +70,8 @@ class FlowMatcher:
     def __init__(self, config: FlowMatcherConfig | None = None) -> None:
         self.config = config or FlowMatcherConfig()
         c = self.config
+        if c.flow not in ("dis", "farneback"):
+            raise ValueError(f"FlowMatcherConfig.flow: expected 'dis' or 'farneback', got {c.flow!r}")
         dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
         dis.setFinestScale(c.finest_scale)
         dis.setPatchSize(c.patch_size)
@@ -101,11 +102,7 @@ class FlowMatcher:
         for _ in range(1 + c.passes):
             residual = self._residual(gray_a, remap(gray_b, warp))
             warp = remap(warp, grid + residual)
-        if c.certainty_on_smoothed:
-            sa, sb = (cv2.GaussianBlur(to_gray(x), (0, 0), c.noise_sigma) for x in (a, b))
-            certainty = self._certainty(sa * 255.0, sb * 255.0, warp)
-        else:
-            certainty = self._certainty(to_gray_u8(a), to_gray_u8(b), warp)
+        certainty = self._certainty(to_gray_u8(a), to_gray_u8(b), warp)
         return PairMatch(torch.from_numpy(warp), torch.from_numpy(certainty))
 
     def _residual(self, gray_a: np.ndarray, warped_b: np.ndarray) -> np.ndarray:
