@@ -83,3 +83,23 @@ def test_default_is_the_ensemble_of_dis_and_farneback(plane):
     assert torch.equal(both.cycle_error, torch.minimum(dis.cycle_error, farneback.cycle_error))
     with pytest.raises(ValidationError, match="ensemble"):
         build_matcher("default", MatchConfig())
+
+
+def test_two_views_use_the_pair_sigma(plane, monkeypatch):
+    from ggpt.matching import base
+    from ggpt.matching.base import PairMatch
+
+    class Noisy:
+        consistency_weighting = True
+
+        def match(self, image_i, image_k, init=None):
+            return PairMatch(init + 0.5 * torch.randn_like(init), torch.ones(init.shape[:2]))
+
+    views, prior, _, _ = plane(prior_offset=0.0)
+    views, prior = views.subset([0, 1]), prior.subset([0, 1])
+    monkeypatch.setitem(base._REGISTRY, "noisy", lambda config: Noisy())
+    torch.manual_seed(0)
+    m = match_views(views, prior, MatchConfig(matcher="noisy", cycle_sigma_pair_px=0.4))
+    expected = torch.exp(-0.5 * (m.cycle_error / 0.4) ** 2)
+    off = ~torch.eye(2, dtype=torch.bool)
+    assert torch.allclose(m.certainty[off], expected[off])

@@ -30,9 +30,10 @@ class MatchConfig:
     The classical matchers return a photometric certainty only; the stage multiplies it by
     exp(-E^2 / 2 sigma^2), E the cycle error, with sigma = ``cycle_sigma_px`` where a path through
     a third view confirms the match to ``support_px`` and ``cycle_sigma_alone_px`` where none does
-    (with two views there is no third view and ``cycle_sigma_px`` applies everywhere). The sigmas
-    and the matchers' ``certainty_power`` were chosen on the ``dev`` synthetic split (``ggpt synth
-    benchmark --split dev``: 91.2 % precision at 35.9 % coverage there), never on the evaluation splits.
+    (with two views there is no third view, and ``cycle_sigma_pair_px`` applies everywhere). The
+    sigmas and the matchers' ``certainty_power`` were chosen on the ``dev`` synthetic split (``ggpt
+    synth benchmark --split dev``: 91.2 % precision at 35.9 % coverage with 8 views; 86.9 / 31.1 for
+    pairs of its views, against 82.1 / 40.4 with sigma 0.9), never on the evaluation splits.
     """
 
     matcher: str = "default"
@@ -41,6 +42,7 @@ class MatchConfig:
     device: str = "cpu"  # for learned matchers
     cycle_sigma_px: float = 0.9
     cycle_sigma_alone_px: float = 0.15
+    cycle_sigma_pair_px: float = 0.4  # two views only
     support_px: float = 1.5
     support_views: int = 6  # third views tried per pair (the most overlapping ones)
     dis: FlowMatcherConfig = field(default_factory=FlowMatcherConfig)
@@ -83,7 +85,7 @@ def match_views(views: Views, prior: Prior | None, config: MatchConfig | None = 
 def _consistency_weighting(m: Matches, weighted, config: MatchConfig) -> Matches:
     """C <- C * exp(-E^2 / 2 sigma^2) where ``weighted``; sigma by third-view support (``MatchConfig``)."""
     if len(m) < 3:
-        sigma = torch.full_like(m.cycle_error, config.cycle_sigma_px)
+        sigma = torch.full_like(m.cycle_error, config.cycle_sigma_pair_px)
     else:
         support = transitive_support(m.warp, m.cycle_error, config.support_px, config.support_views)
         sigma = torch.where(support, config.cycle_sigma_px, config.cycle_sigma_alone_px)
