@@ -21,6 +21,7 @@ def test_ggpt_sfm_writes_ply_colmap_guidance_and_timings(tmp_path):
     summary = json.loads((out / "sfm.json").read_text())
     assert summary["num_points"] > 1000 and summary["colmap_points"] == 500
     assert {"time_match_s", "time_ba_s", "time_dlt_s"} <= set(summary)
+    assert summary["time_total_s"] == summary["time_match_s"] + summary["time_sfm_s"]  # the whole stage
     ply = read_ply(out / "sfm_points.ply")
     assert len(ply["x"]) == summary["num_points"] and "red" in ply
     g = np.load(out / "guidance.npz")

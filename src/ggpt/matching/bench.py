@@ -131,7 +131,8 @@ def register_bench(sub) -> None:
     p = sub.add_parser("matching", help="dense-matching precision@2px, coverage and time on scenes with ground truth")
     p.add_argument("--data", required=True, help="a scene folder, or a folder of scene folders")
     p.add_argument("--json", help="write the results here")
-    p.add_argument("--matcher", default="default", help="matcher name (default, roma, romav2, ufm)")
+    p.add_argument("--matcher", default="default",
+                   help="matcher name (default = dis + farneback, dis, farneback, roma, romav2, ufm)")
     p.add_argument("--second", default=None, help="a second matcher to ensemble with (cycle-error selection)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--width", type=int, default=518, help="working width the scenes are read at")

@@ -26,7 +26,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("scene", type=Path, help="scene folder with images/ and prior.npz")
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--width", type=int, default=518, help="working width (the prior's; default 518)")
-    p.add_argument("--matcher", default="default", help="matcher name (default, roma, romav2, ufm)")
+    p.add_argument("--matcher", default="default",
+                   help="matcher name (default = dis + farneback, dis, farneback, roma, romav2, ufm)")
     p.add_argument("--second", default=None, help="a second matcher to ensemble with")
     p.add_argument("--anchors", type=int, default=2048, help="BA anchors per view (n_BA)")
     p.add_argument("--saliency", default="harris", help="anchor saliency backend (harris, shi_tomasi, superpoint)")
@@ -55,16 +56,20 @@ def run(args: argparse.Namespace) -> int:
                        ba=BAConfig(camera_model=args.camera_model, shared_camera=not args.per_view_cameras),
                        run_ba=not args.no_ba)
     res = run_sfm(scene.views, scene.prior, matches, config)
+    total = t_match + res.timings["time_total_s"]  # matching + BA + DLT + guidance, like ``ggpt bench sfm``
     write_sfm(args.out, res, scene.views.names, scene.views.original_sizes, args.colmap_max_points,
-              {"time_match_s": t_match})
-    log.info("ggpt sfm: %d points, BA %s, %.1f s; wrote %s", len(res.points),
-             "converged" if res.ba_converged else "failed (prior cameras kept)", res.timings["time_total_s"], args.out)
+              {"time_match_s": t_match, "time_sfm_s": res.timings["time_total_s"], "time_total_s": total})
+    log.info("ggpt sfm: %d points, BA %s, %.1f s (matching %.1f s); wrote %s", len(res.points),
+             "converged" if res.ba_converged else "failed (prior cameras kept)", total, t_match, args.out)
     return 0
 
 
 def write_sfm(out: Path, res: SfMResult, names: list[str], sizes: list[tuple[int, int]],
               colmap_max_points: int = 200000, extra: dict | None = None) -> None:
-    """Write the PLY, COLMAP model, guidance .npz and JSON summary of an SfM result into ``out``."""
+    """Write the PLY, COLMAP model, guidance .npz and JSON summary of an SfM result into ``out``.
+
+    ``extra`` goes into ``sfm.json`` and wins over the result's own timings of the same name.
+    """
     from ggpt.io.colmap import write_colmap
     from ggpt.io.ply import write_ply
 
@@ -82,7 +87,7 @@ def write_sfm(out: Path, res: SfMResult, names: list[str], sizes: list[tuple[int
                         obs_pixel=res.obs_pixel.numpy(), guidance=res.guidance.numpy(),
                         guidance_mask=res.guidance_mask.numpy(), extrinsics=res.cameras.extrinsics.numpy(),
                         intrinsics=res.cameras.intrinsics.numpy())
-    summary = {**(extra or {}), **res.timings, "ba_converged": res.ba_converged, "excluded_views": res.excluded_views,
+    summary = {**res.timings, **(extra or {}), "ba_converged": res.ba_converged, "excluded_views": res.excluded_views,
                "num_points": len(res.points), "num_observations": len(res.obs_point),
                "colmap_points": len(keep), "guided_fraction": float(res.guidance_mask.float().mean())}
     (out / "sfm.json").write_text(json.dumps(summary, indent=2))
