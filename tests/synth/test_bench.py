@@ -2,13 +2,25 @@
 
 from pathlib import Path
 
-from ggpt.synth.bench import Job, benchmark_jobs, calibration, calibration_table, train_jobs
+import pytest
+
+from ggpt.synth.bench import Job, benchmark_jobs, calibration, calibration_table, job_seed, train_jobs
+from ggpt.synth.generate import hash_seed
 
 
 def test_benchmark_layout(tmp_path):
     jobs = benchmark_jobs(tmp_path, 2, None, ("indoor", "object"), (4, 8))
     assert len(jobs) == 8
     assert {Path(j.out).parent.name for j in jobs} == {"indoor-4", "indoor-8", "object-4", "object-8"}
+
+
+def test_dev_split_draws_other_worlds_than_the_evaluation_splits(tmp_path):
+    seeds = {split: {job_seed(j) for j in benchmark_jobs(tmp_path, 32, None, split=split)} for split in ("bench", "dev")}
+    assert len(seeds["bench"]) == len(seeds["dev"]) == 3 * 3 * 32
+    assert not seeds["bench"] & seeds["dev"]
+    assert not (seeds["bench"] | seeds["dev"]) & {hash_seed("train", i) for i in range(10000)}
+    with pytest.raises(ValueError, match="dev"):
+        benchmark_jobs(tmp_path, 1, None, split="test")
 
 
 def test_calibration_means_and_table():

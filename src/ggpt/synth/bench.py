@@ -88,12 +88,17 @@ def run_job(job: Job) -> tuple[Job, dict]:
         seq = Sequence(Scene(views, gt, priors["vggt"]), priors, "real", seed)
         meta = {"source": job.source, "frames": frames}
     else:
-        seed = hash_seed(job.split, job.family, job.num_views, job.index)
+        seed = job_seed(job)
         seq = render_sequence(job.family, job.num_views, seed)
         meta = {}
     scores = _score(seq.scene.gt, seq.priors)
     write_sequence(seq, root, meta={**meta, "scores": scores, "profiles_version": version})
     return job, scores
+
+
+def job_seed(job: Job) -> int:
+    """The world seed of a synthetic job: its split's seed stream, family, view count and index."""
+    return hash_seed(job.split, job.family, job.num_views, job.index)
 
 
 def _rescore(root: Path, info: dict, version: int) -> dict:
