@@ -31,7 +31,7 @@ import torch
 from torch import Tensor
 
 from ggpt.matching.base import PairMatch, register_matcher
-from ggpt.matching.photometric import enhance, local_ncc, remap, to_gray, to_gray_u8
+from ggpt.matching.photometric import enhance, local_ncc, quantise_u8, remap, to_gray
 
 
 @dataclass
@@ -92,17 +92,18 @@ class FlowMatcher:
         warp = grid.copy() if init is None else init.detach().cpu().numpy().astype(np.float32)
         warp = np.nan_to_num(warp, nan=-1.0, posinf=-1.0, neginf=-1.0)
         c = self.config
+        fa, fb = to_gray(a), to_gray(b)
+        raw_a, raw_b = quantise_u8(fa), quantise_u8(fb)  # the certainty is always measured on these
         if c.enhance:
-            fa, fb = to_gray(a), to_gray(b)
             gray_a, gray_b = (enhance(f, c.noise_sigma, c.context_sigma, c.contrast_floor) for f in (fa, fb))
         else:
-            gray_a, gray_b = to_gray_u8(a), to_gray_u8(b)
+            gray_a, gray_b = raw_a, raw_b
         if c.global_shift:
             warp = self._shift(gray_a, gray_b, warp, grid)
         for _ in range(1 + c.passes):
             residual = self._residual(gray_a, remap(gray_b, warp))
             warp = remap(warp, grid + residual)
-        certainty = self._certainty(to_gray_u8(a), to_gray_u8(b), warp)
+        certainty = self._certainty(raw_a, raw_b, warp)
         return PairMatch(torch.from_numpy(warp), torch.from_numpy(certainty))
 
     def _residual(self, gray_a: np.ndarray, warped_b: np.ndarray) -> np.ndarray:

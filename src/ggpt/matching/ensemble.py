@@ -3,8 +3,14 @@
 from __future__ import annotations
 
 import torch
+from torch import Tensor
 
 from ggpt.types import Matches
+
+
+def takes_second(first: Matches, second: Matches) -> Tensor:
+    """(N, N, H, W) bool: where ``ensemble`` keeps ``second`` (strictly smaller cycle error)."""
+    return second.cycle_error < first.cycle_error
 
 
 def ensemble(first: Matches, second: Matches) -> Matches:
@@ -15,7 +21,7 @@ def ensemble(first: Matches, second: Matches) -> Matches:
     """
     if first.warp.shape != second.warp.shape:
         raise ValueError(f"ensemble: warps differ in shape, {tuple(first.warp.shape)} vs {tuple(second.warp.shape)}")
-    take2 = second.cycle_error < first.cycle_error
+    take2 = takes_second(first, second)
     return Matches(
         warp=torch.where(take2[..., None], second.warp, first.warp),
         certainty=torch.where(take2, second.certainty, first.certainty),

@@ -6,15 +6,14 @@ import cv2
 import numpy as np
 
 
-def to_gray_u8(image: np.ndarray) -> np.ndarray:
-    """(H, W, 3) float RGB in [0, 1] -> (H, W) uint8 luminance."""
-    gray = image @ np.array([0.299, 0.587, 0.114], dtype=np.float32)
-    return np.clip(gray * 255.0 + 0.5, 0, 255).astype(np.uint8)
-
-
 def to_gray(image: np.ndarray) -> np.ndarray:
     """(H, W, 3) float RGB in [0, 1] -> (H, W) float32 luminance in [0, 1]."""
     return (image @ np.array([0.299, 0.587, 0.114], dtype=np.float32)).astype(np.float32)
+
+
+def quantise_u8(gray: np.ndarray) -> np.ndarray:
+    """(H, W) float gray in [0, 1] -> uint8."""
+    return np.clip(gray * 255.0 + 0.5, 0, 255).astype(np.uint8)
 
 
 def enhance(gray: np.ndarray, noise_sigma: float, context_sigma: float, floor: float) -> np.ndarray:

@@ -10,7 +10,7 @@ import torch
 from ggpt.matching.base import build_matcher, expand_matchers
 from ggpt.matching.cycle import cycle_error, transitive_support
 from ggpt.matching.default import FlowMatcherConfig, farneback_config
-from ggpt.matching.ensemble import ensemble
+from ggpt.matching.ensemble import ensemble, takes_second
 from ggpt.matching.prior_flow import prior_warps
 from ggpt.types import Matches, Prior, ValidationError, Views
 
@@ -74,9 +74,8 @@ def match_views(views: Views, prior: Prior | None, config: MatchConfig | None = 
     result, weighted = _match_all(views, prior, names[0], config)
     for name in names[1:]:
         other, other_weighted = _match_all(views, prior, name, config)
-        take2 = other.cycle_error < result.cycle_error
+        weighted = torch.where(takes_second(result, other), other_weighted, weighted)
         result = ensemble(result, other)
-        weighted = torch.where(take2, other_weighted, weighted)
     if weighted.any():
         result = _consistency_weighting(result, weighted, config)
     return result
