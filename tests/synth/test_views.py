@@ -1,4 +1,4 @@
-"""View sampling: connected covisibility, no camera inside geometry, no view of nothing."""
+"""View sampling: connected covisibility, no camera inside geometry, no view of nothing; camera rings."""
 
 import numpy as np
 import pytest
@@ -7,7 +7,7 @@ import torch
 from ggpt.synth.correspondence import covisibility, is_connected
 from ggpt.synth.families import make_world
 from ggpt.synth.render import Renderer
-from ggpt.synth.views import ViewSampling, look_at, sample_cameras
+from ggpt.synth.views import RingSampling, ViewSampling, look_at, ring_radius, sample_cameras, sample_ring
 
 
 def test_look_at_is_opencv():
@@ -33,3 +33,48 @@ def test_sampled_views_are_connected_and_valid(family, seed):
     assert (valid >= world.meta["min_valid"] * 0.8).all()
     ov = covisibility(depths, cams)
     assert is_connected(ov > 0.1)
+
+
+@pytest.mark.parametrize("n,seed", [(4, 0), (8, 1), (16, 2), (16, 3)])  # seed 3 draws 34.6 deg: capped
+def test_ring_cameras_lie_on_a_ring_with_the_drawn_spacing(n, seed):
+    world = make_world("ring", seed)
+    cfg = ViewSampling(width=64, height=48, fov_deg=(15.0, 45.0))
+    cams = sample_ring(world, n, np.random.default_rng(seed), cfg, RingSampling())
+    K = cams.intrinsics.numpy()
+    assert np.allclose(K, K[0])
+    fov = np.rad2deg(2 * np.arctan(32 / K[0, 0, 0]))
+    assert 15 <= fov <= 45
+    rel = cams.centers.numpy() - world.meta["center"]
+    radius = np.linalg.norm(rel[:, :2], axis=1)
+    assert radius.std() < 0.1 * radius.mean()
+    assert rel[:, 2].std() < 0.06 * radius.mean() and (rel[:, 2] > 0).all()
+    steps = np.rad2deg(np.angle(np.exp(1j * np.diff(np.arctan2(rel[:, 1], rel[:, 0])))))
+    spacing = np.abs(steps.mean())
+    assert (np.sign(steps) == np.sign(steps[0])).all()
+    assert np.abs(np.abs(steps) - spacing).max() < 5
+    assert 19 <= spacing <= min(46, 360 / n + 1)
+    axis = cams.extrinsics[:, 2, :3].numpy()  # optical axes in the world frame
+    to_center = -rel / np.linalg.norm(rel, axis=1, keepdims=True)
+    assert np.rad2deg(np.arccos(np.clip((axis * to_center).sum(1), -1, 1))).max() < 5
+
+
+def test_ring_object_fills_half_the_image_or_more():
+    world = make_world("ring", 3)
+    cfg = ViewSampling(width=64, height=48, fov_deg=(15.0, 45.0))
+    cams = sample_ring(world, 8, np.random.default_rng(3), cfg, RingSampling(fill=(0.6, 0.6)))
+    r = Renderer(world)
+    span = []
+    for i in range(len(cams)):
+        cols = np.flatnonzero((r.depth(cams.extrinsics[i].numpy(), cams.intrinsics[i].numpy(), 64, 48) > 0).any(0))
+        assert len(cols) and cols[0] > 0 and cols[-1] < 63  # seen whole, not cropped at the sides
+        span.append((cols[-1] - cols[0] + 1) / 64)
+    assert 0.5 <= max(span) <= 0.7
+    assert min(span) >= 0.3
+
+
+def test_ring_radius_against_a_sphere():
+    a = np.linspace(0, 2 * np.pi, 400)
+    v = np.stack([np.cos(a), np.sin(a), np.zeros_like(a)], 1)  # unit circle: 2 m wide from any side, flat
+    K = np.array([[100.0, 0, 49.5], [0, 100.0, 39.5], [0, 0, 1]])
+    r = ring_radius(v, np.zeros(3), np.array([0.0, 1.0]), K, 100, 80, 0.5)
+    assert r == pytest.approx(2 * 100 / (0.5 * 100), rel=1e-3)  # 2 m spans 50 px at r = 4 m

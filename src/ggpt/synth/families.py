@@ -3,7 +3,8 @@
 ``make_world(family, seed)`` is deterministic in its seed. Indoor is the training family (rooms of 3 to
 10 m with recesses, furniture, composite objects and clutter, textured and plain surfaces); outdoor
 (facades, courtyards, streets, 5 to 40 m deep) is cross-domain; object (one smooth, weakly textured
-body-like or organic shape of 0.5 to 2 m) is out-of-domain.
+body-like or organic shape of 0.5 to 2 m) is out-of-domain; ring (one compact object textured all
+around, 0.3 to 1 m, on a dark backdrop) is shot from a camera ring (``views.sample_ring``).
 """
 
 from __future__ import annotations
@@ -13,12 +14,12 @@ import numpy as np
 from ggpt.synth.texture import Material
 from ggpt.synth.world import Builder, Light, World, rot_z
 
-FAMILIES = ("indoor", "outdoor", "object")
+FAMILIES = ("indoor", "outdoor", "object", "ring")
 
 
 def make_world(family: str, seed: int) -> World:
     """The world of one sequence."""
-    makers = {"indoor": indoor_world, "outdoor": outdoor_world, "object": object_world}
+    makers = {"indoor": indoor_world, "outdoor": outdoor_world, "object": object_world, "ring": ring_world}
     if family not in makers:
         raise ValueError(f"unknown scene family {family!r}; expected one of {FAMILIES}")
     return makers[family](np.random.default_rng(seed))
@@ -587,6 +588,21 @@ def outdoor_world(rng: np.random.Generator) -> World:
 
 # ----------------------------------------------------------------------------------------------- object
 
+def _blobs(rng, b: Builder, mats: list[int], size: float, tall: tuple[float, float] = (0.8, 1.4)) -> None:
+    """Bumpy ellipsoids of about ``size`` stacked upwards from z = 0, one per material; ``tall``: z/x aspect range."""
+    for k, mat in enumerate(mats):
+        r = size / 2 * rng.uniform(0.6, 1.0) * np.array([1, rng.uniform(0.7, 1.1), rng.uniform(*tall)])
+        c = np.array([rng.uniform(-0.2, 0.2) * size, rng.uniform(-0.2, 0.2) * size, size / 2 + k * size * 0.35])
+        b.add_ellipsoid(c, r, mat, 5, bumps=rng.uniform(0.15, 0.35), seed=int(rng.integers(1000)),
+                        R=rot_z(rng.uniform(0, np.pi)))
+
+
+def _bounds(b: Builder) -> tuple[np.ndarray, float]:
+    """Centre (3,) of the bounding box of everything built so far, and its largest side."""
+    v = np.concatenate(b._v)
+    return (v.min(0) + v.max(0)) / 2, float((v.max(0) - v.min(0)).max())
+
+
 def object_world(rng: np.random.Generator) -> World:
     """One smooth, weakly textured body-like or organic object of 0.5 to 2 m, on a studio backdrop."""
     b = Builder()
@@ -624,14 +640,8 @@ def object_world(rng: np.random.Generator) -> World:
     else:
         size = rng.uniform(0.5, 1.3)
         mat = low(((0.7, 0.68, 0.62), (0.55, 0.5, 0.45), (0.8, 0.75, 0.7), (0.45, 0.5, 0.42))[rng.integers(4)])
-        n_blobs = int(rng.integers(1, 4))
-        for k in range(n_blobs):
-            r = size / 2 * rng.uniform(0.6, 1.0) * np.array([1, rng.uniform(0.7, 1.1), rng.uniform(0.8, 1.4)])
-            c = np.array([rng.uniform(-0.2, 0.2) * size, rng.uniform(-0.2, 0.2) * size, size / 2 + k * size * 0.35])
-            b.add_ellipsoid(c, r, mat, 5, bumps=rng.uniform(0.15, 0.35), seed=int(rng.integers(1000)),
-                            R=rot_z(rng.uniform(0, np.pi)))
-        v = np.concatenate(b._v)
-        center, extent = (v.min(0) + v.max(0)) / 2, float((v.max(0) - v.min(0)).max())
+        _blobs(rng, b, [mat] * int(rng.integers(1, 4)), size)
+        center, extent = _bounds(b)
     lights = [Light(color=np.array([1.0, 0.97, 0.92]) * rng.uniform(1.6, 2.4),
                     position=center + extent * np.array([2 * np.cos(a := rng.uniform(0, 6.3)), 2 * np.sin(a), 1.5]),
                     falloff=4 * extent, shadows=True),
@@ -645,3 +655,57 @@ def object_world(rng: np.random.Generator) -> World:
                    meta={"center": center, "extent": extent, "radius": (extent * 0.75, extent * 1.3),
                          "arc": rng.uniform(np.pi / 2, 1.3 * np.pi), "min_depth": 0.2, "min_valid": 0.08, "max_overlap": 0.98,
                          "max_median_depth": 10 * extent})
+
+
+# ----------------------------------------------------------------------------------------------- ring
+
+def _all_round(rng, b: Builder) -> int:
+    """A strongly textured solid material (the same pattern seen from every side)."""
+    kind = ["noise", "marble", "stone", "fabric", "tiles", "stripes"][rng.integers(6)]
+    c1 = _jitter(rng, VIVID[rng.integers(len(VIVID))])
+    c2 = _jitter(rng, VIVID[rng.integers(len(VIVID))])
+    return b.material(Material(kind, c1, c2, rng.uniform(0.02, 0.08), rng.uniform(0.6, 1.0), int(rng.integers(1 << 30)),
+                               specular=rng.uniform(0, 0.15)))
+
+
+def _still_life(rng, b: Builder, size: float) -> None:
+    """A low textured slab of about ``size`` with 2 to 5 textured boxes, cylinders and balls on it."""
+    slab = np.array([size, size * rng.uniform(0.6, 1.0), size * rng.uniform(0.06, 0.15)])
+    b.add_box([0, 0, slab[2] / 2], slab, _all_round(rng, b), rng.uniform(0, np.pi))
+    for _ in range(int(rng.integers(2, 6))):
+        base = np.array([rng.uniform(-0.3, 0.3) * slab[0], rng.uniform(-0.3, 0.3) * slab[1], slab[2]])
+        s = size * rng.uniform(0.12, 0.35)
+        kind = rng.integers(3)
+        if kind == 0:
+            dims = s * rng.uniform(0.6, 1.4, 3)
+            b.add_box(base + [0, 0, dims[2] / 2], dims, _all_round(rng, b), rng.uniform(0, np.pi))
+        elif kind == 1:
+            b.add_cylinder(base, s / 2, s * rng.uniform(0.8, 2.0), _all_round(rng, b), sections=32)
+        else:
+            b.add_ellipsoid(base + [0, 0, s / 2], [s / 2] * 3, _all_round(rng, b), subdivisions=3)
+
+
+def ring_world(rng: np.random.Generator) -> World:
+    """One compact object of 0.3 to 1 m, strongly textured all around, alone in front of a dark backdrop.
+
+    Depth is valid on the object only. Lights stand all around it (a key light with shadows and two
+    fills), so no side is black.
+    """
+    b = Builder()
+    size = rng.uniform(0.3, 1.0)
+    if rng.random() < 0.5:
+        _blobs(rng, b, [_all_round(rng, b) for _ in range(int(rng.integers(1, 3)))], size, tall=(0.55, 0.9))
+    else:
+        _still_life(rng, b, size)
+    center, extent = _bounds(b)
+    a = rng.uniform(0, 2 * np.pi)
+    lights = [Light(color=np.array([1.0, 0.97, 0.92]) * rng.uniform(1.6, 2.2) * (0.45 if k else 1.0),
+                    position=center + extent * np.array([3 * np.cos(a + k * 2.1), 3 * np.sin(a + k * 2.1),
+                                                         rng.uniform(0.5, 2.0)]),
+                    falloff=5 * extent, shadows=k == 0) for k in range(3)]
+    return b.build(lights=lights, ambient=np.array([0.25, 0.25, 0.26]) * rng.uniform(0.8, 1.2),
+                   background=np.full(3, rng.uniform(0.01, 0.06), np.float32), sky=False,
+                   free_box=np.array([center - 100 * extent, center + 100 * extent], np.float32),
+                   family="ring", anchors=center[None].astype(np.float32),
+                   meta={"center": center, "extent": extent, "min_depth": 0.2 * extent, "min_valid": 0.05,
+                         "max_median_depth": 100 * extent})

@@ -27,6 +27,8 @@ class CameraModel:
         noise_std: sensor noise at mid-grey (shot-noise scaling).
         blur_sigma: optical blur in pixels (light anti-aliasing).
         vignetting: brightness loss at the image corner.
+        meter_surface: auto-exposure meters on surface pixels only (a small object on a dark backdrop),
+            else on the whole image.
     """
 
     exposure_jitter: float = 0.25
@@ -34,6 +36,7 @@ class CameraModel:
     noise_std: float = 0.012
     blur_sigma: float = 0.6
     vignetting: float = 0.25
+    meter_surface: bool = False
 
 
 class Renderer:
@@ -105,7 +108,7 @@ class Renderer:
             radiance[idx] = self._shade(o, d[idx], t[idx], prim[idx], hit["u"][idx], hit["v"][idx], hit["Ng"][idx],
                                         pixel_angle)
         img = radiance.reshape(height, width, 3)
-        img = _camera_response(img, rng, camera)
+        img = _camera_response(img, rng, camera, valid.reshape(height, width) if camera.meter_surface else None)
         return img, t.reshape(height, width)
 
     def _background(self, d: np.ndarray) -> np.ndarray:
@@ -191,12 +194,18 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.einsum("ij,ij->i", a, b)
 
 
-def _camera_response(img: np.ndarray, rng: np.random.Generator | None, cam: CameraModel) -> np.ndarray:
-    """Linear radiance (H, W, 3) -> display RGB in [0, 1] with the per-view camera effects."""
+def _camera_response(img: np.ndarray, rng: np.random.Generator | None, cam: CameraModel,
+                     metered: np.ndarray | None = None) -> np.ndarray:
+    """Linear radiance (H, W, 3) -> display RGB in [0, 1] with the per-view camera effects.
+
+    ``metered``: (H, W) bool, the pixels auto-exposure looks at (None or none set: all of them).
+    """
     import cv2
 
     h, w, _ = img.shape
     lum = img.mean(-1)
+    if metered is not None and metered.any():
+        lum = lum[metered]
     gain = 0.22 / max(float(np.percentile(lum, 60)), 1e-4)
     wb = np.ones(3, np.float32)
     if rng is not None:

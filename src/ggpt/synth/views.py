@@ -6,11 +6,14 @@ away from a random earlier view (step size drawn per sequence, so baselines vary
 sequences) and looks at a surface point that view sees. A candidate is kept only if its low-resolution
 depth probe is valid enough, nothing is too close, and it overlaps an earlier view (connectivity by
 construction) without duplicating one.
+
+Ring worlds are shot differently (``sample_ring``): views on a circle around the object, a drawn
+angular spacing apart, at the distance where the object fills a drawn part of the image.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -33,6 +36,8 @@ class ViewSampling:
         max_overlap: ... and at most this fraction in every earlier view (no duplicates); a world's
             ``meta["max_overlap"]`` overrides it.
         max_tries: candidates per view before giving up.
+        fit_object: scale object-world camera distances by tan(32.5 deg) / tan(fov / 2), so that at any
+            field of view the object fills the frame as at the default one (narrow-FOV sequences).
     """
 
     width: int = 518
@@ -42,6 +47,33 @@ class ViewSampling:
     min_overlap: float = 0.2
     max_overlap: float = 0.92
     max_tries: int = 300
+    fit_object: bool = False
+
+
+@dataclass
+class RingSampling:
+    """Options of ``sample_ring``: cameras on a circle around the object, looking at its centre.
+
+    Attributes:
+        spacing_deg: range of the angle between neighbouring views, drawn per sequence (capped at 360 / N).
+        fill: range of the fraction of the image width (or 0.9 of its height, if that binds) that the
+            object's widest view spans, drawn per sequence; it sets the ring radius.
+        elevation_deg: range of the ring's elevation above the object centre, drawn per sequence.
+        radius_jitter: per-view relative std of the radius.
+        height_jitter: per-view std of the height, as a fraction of the radius.
+        azimuth_jitter_deg: per-view std of the angle around the ring.
+        roll_deg: per-view std of the camera roll.
+        target_jitter: per-view std of the look-at point, as a fraction of the object extent.
+    """
+
+    spacing_deg: tuple[float, float] = (20.0, 45.0)
+    fill: tuple[float, float] = (0.5, 0.8)
+    elevation_deg: tuple[float, float] = (5.0, 30.0)
+    radius_jitter: float = 0.03
+    height_jitter: float = 0.02
+    azimuth_jitter_deg: float = 1.0
+    roll_deg: float = 2.0
+    target_jitter: float = 0.03
 
 
 def look_at(center: np.ndarray, target: np.ndarray, roll: float = 0.0, up=(0.0, 0.0, 1.0)) -> np.ndarray:
@@ -89,12 +121,17 @@ def _intrinsics(rng: np.random.Generator, cfg: ViewSampling) -> np.ndarray:
     return np.array([[f, 0, cx], [0, f, cy], [0, 0, 1]], np.float64)
 
 
-def _propose(world: World, rng, accepted, probe: _Probe, relax: float):
+def _fov_scale(K: np.ndarray, width: int) -> float:
+    """tan(32.5 deg) / tan(fov / 2): how much farther a camera of intrinsics K must stand than at 65 deg."""
+    return float(np.tan(np.deg2rad(32.5)) / (width / 2 / K[0, 0]))
+
+
+def _propose(world: World, rng, accepted, probe: _Probe, relax: float, distance_scale: float = 1.0):
     meta = world.meta
     if world.family == "object":
         c0, ext = meta["center"], meta["extent"]
         a = meta["arc_start"] + rng.uniform(0, meta["arc"])
-        r = rng.uniform(*meta["radius"])
+        r = rng.uniform(*meta["radius"]) * distance_scale
         center = c0 + np.array([r * np.cos(a), r * np.sin(a), rng.uniform(-0.3, 0.6) * ext])
         target = c0 + rng.normal(0, 0.08 * ext, 3)
         return center, target
@@ -131,6 +168,12 @@ def sample_cameras(world: World, renderer: Renderer, n: int, rng: np.random.Gene
     if world.family == "object":
         meta.setdefault("arc_start", rng.uniform(0, 2 * np.pi))
     K = _intrinsics(rng, cfg)
+    scale = _fov_scale(K, cfg.width) if cfg.fit_object and world.family == "object" else 1.0
+    if scale != 1.0:  # the studio grows with the distance, else far cameras would leave the free box
+        c, ext = meta["center"], meta["extent"]
+        world = replace(world, free_box=np.array([c - 3 * scale * ext, c + 3 * scale * ext], np.float32),
+                        meta={**meta, "max_median_depth": meta["max_median_depth"] * scale})
+        meta = world.meta
     probe = _Probe(renderer, K, cfg)
     accepted: list[tuple[np.ndarray, torch.Tensor]] = []
     tries = 0
@@ -139,7 +182,7 @@ def sample_cameras(world: World, renderer: Renderer, n: int, rng: np.random.Gene
         if tries > cfg.max_tries * n:
             raise RuntimeError(f"view sampling: found only {len(accepted)} of {n} views in the {world.family} world")
         relax = 1.0 if tries < cfg.max_tries * (len(accepted) + 1) / 2 else 0.5
-        center, target = _propose(world, rng, accepted, probe, relax)
+        center, target = _propose(world, rng, accepted, probe, relax, scale)
         if not world.camera_ok(center) or np.linalg.norm(target - center) < 0.3:
             continue
         E = look_at(center, target, roll=rng.normal(0, np.deg2rad(2.0)))
@@ -158,3 +201,49 @@ def sample_cameras(world: World, renderer: Renderer, n: int, rng: np.random.Gene
     ext = torch.tensor(np.stack([E for E, _ in accepted]), dtype=torch.float32)
     intr = torch.tensor(K, dtype=torch.float32).expand(n, 3, 3).clone()
     return Cameras(ext, intr, cfg.width, cfg.height)
+
+
+def ring_radius(vertices: np.ndarray, center: np.ndarray, azimuths: np.ndarray, K: np.ndarray, width: int,
+                height: int, fill: float) -> float:
+    """The distance at which the object's widest view spans ``fill`` of the image width.
+
+    Args:
+        vertices: (V, 3) the object's vertices.
+        center: (3,) the point the cameras look at.
+        azimuths: (N,) camera angles around the vertical axis (radians).
+        K: (3, 3) intrinsics; fill: target fraction of the width.
+    Returns:
+        the radius, made larger if the object would span more than 0.9 of the image height.
+    """
+    v = vertices - center
+    across = np.stack([-np.sin(azimuths), np.cos(azimuths)], 1)  # (N, 2) horizontal image direction
+    wide = float(np.ptp(v[:, :2] @ across.T, axis=0).max())
+    tall = float(np.ptp(v[:, 2]))
+    return max(wide * K[0, 0] / (fill * width), tall * K[1, 1] / (0.9 * height))
+
+
+def sample_ring(world: World, n: int, rng: np.random.Generator, cfg: ViewSampling | None = None,
+                ring: RingSampling | None = None) -> Cameras:
+    """N cameras on a ring around ``world.meta["center"]``, in order along it (see ``RingSampling``).
+
+    Intrinsics are drawn once per sequence from ``cfg.fov_deg``; neighbouring views are one drawn spacing
+    apart, so N views span (N - 1) spacings, at most one full turn.
+    """
+    cfg = cfg or ViewSampling()
+    ring = ring or RingSampling()
+    c0, ext = np.asarray(world.meta["center"], np.float64), float(world.meta["extent"])
+    K = _intrinsics(rng, cfg)
+    spacing = np.deg2rad(min(rng.uniform(*ring.spacing_deg), 360.0 / n))
+    fill = rng.uniform(*ring.fill)
+    elevation = np.deg2rad(rng.uniform(*ring.elevation_deg))
+    start, turn = rng.uniform(0, 2 * np.pi), rng.choice([-1.0, 1.0])
+    azimuths = start + turn * spacing * np.arange(n) + np.deg2rad(ring.azimuth_jitter_deg) * rng.normal(size=n)
+    radius = ring_radius(world.vertices.astype(np.float64), c0, azimuths, K, cfg.width, cfg.height, fill)
+    radii = radius * (1 + ring.radius_jitter * rng.normal(size=n))
+    heights = radius * (np.tan(elevation) + ring.height_jitter * rng.normal(size=n))
+    rolls = np.deg2rad(ring.roll_deg) * rng.normal(size=n)
+    targets = c0 + ring.target_jitter * ext * rng.normal(size=(n, 3))
+    centers = c0 + np.stack([radii * np.cos(azimuths), radii * np.sin(azimuths), heights], 1)
+    ext_m = np.stack([look_at(c, t, roll) for c, t, roll in zip(centers, targets, rolls)])
+    intr = torch.tensor(K, dtype=torch.float32).expand(n, 3, 3).clone()
+    return Cameras(torch.tensor(ext_m, dtype=torch.float32), intr, cfg.width, cfg.height)
