@@ -1,10 +1,12 @@
 """Benchmark bookkeeping: splits, aggregation, markdown table, training shards."""
 
+import json
 from pathlib import Path
 
 import pytest
 
-from ggpt.synth.bench import Job, benchmark_jobs, calibration, calibration_table, job_seed, train_jobs
+from ggpt.synth.bench import (Job, benchmark_jobs, calibration, calibration_stem, calibration_table, job_seed,
+                              split_families, train_jobs)
 from ggpt.synth.generate import hash_seed
 
 
@@ -14,13 +16,72 @@ def test_benchmark_layout(tmp_path):
     assert {Path(j.out).parent.name for j in jobs} == {"indoor-4", "indoor-8", "object-4", "object-8"}
 
 
-def test_dev_split_draws_other_worlds_than_the_evaluation_splits(tmp_path):
-    seeds = {split: {job_seed(j) for j in benchmark_jobs(tmp_path, 32, None, split=split)} for split in ("bench", "dev")}
-    assert len(seeds["bench"]) == len(seeds["dev"]) == 3 * 3 * 32
-    assert not seeds["bench"] & seeds["dev"]
-    assert not (seeds["bench"] | seeds["dev"]) & {hash_seed("train", i) for i in range(10000)}
+SEED_SPLITS = {  # name: (split, families, sequence count)
+    "bench": ("bench", None, 3 * 3 * 32),
+    "dev": ("dev", None, 3 * 3 * 32),
+    "ring": ("ring", None, 3 * 32),
+    "realistic": ("realistic", None, 3 * 32),
+    "dev-new": ("dev", ("ring", "realistic"), 2 * 3 * 32),
+}
+
+
+def test_every_split_draws_other_worlds_than_the_others(tmp_path):
+    seeds = {}
+    for name, (split, families, count) in SEED_SPLITS.items():
+        seeds[name] = {job_seed(j) for j in benchmark_jobs(tmp_path, 32, None, families, split=split)}
+        assert len(seeds[name]) == count, name
+    names = list(seeds)
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            assert not seeds[a] & seeds[b], (a, b)
+    train = {hash_seed("train", i) for i in range(10000)}
+    assert not set().union(*seeds.values()) & train
     with pytest.raises(ValueError, match="dev"):
         benchmark_jobs(tmp_path, 1, None, split="test")
+
+
+def test_ring_and_realistic_splits(tmp_path):
+    for split in ("ring", "realistic"):
+        jobs = benchmark_jobs(tmp_path, 2, tmp_path / "no-such-hololens", split=split)
+        assert {Path(j.out).parent.name for j in jobs} == {f"{split}-{n}" for n in (4, 8, 16)}
+        assert {j.family for j in jobs} == {split} and {j.split for j in jobs} == {"bench"}
+        assert len(jobs) == 6  # no hololens windows
+        with pytest.raises(ValueError, match=split):
+            benchmark_jobs(tmp_path, 2, None, ("indoor",), split=split)
+    dev = benchmark_jobs(tmp_path, 1, None, ("ring", "realistic"), (8,), split="dev")
+    assert [(j.family, j.split, Path(j.out).parent.name) for j in dev] == [("ring", "dev", "ring-8"),
+                                                                          ("realistic", "dev", "realistic-8")]
+    assert [Job("realistic", 8, i, "x").world for i in range(4)] == ["indoor", "object", "indoor", "object"]
+    assert Job("ring", 8, 3, "x").world == "ring" and Job("object", 8, 3, "x").world == "object"
+    assert split_families("dev") == split_families("bench") == ("indoor", "outdoor", "object")
+
+
+def test_calibration_file_per_new_family():
+    assert calibration_stem(("indoor", "outdoor", "object")) == calibration_stem(("indoor",)) == "calibration"
+    assert calibration_stem(("ring",)) == "calibration_ring"
+    assert calibration_stem(("ring", "realistic")) == "calibration_ring_realistic"
+
+
+def test_cli_ring_split_writes_its_own_calibration(tmp_path, monkeypatch):
+    import ggpt.synth.bench as bench
+    from ggpt.cli import build_parser
+
+    seen = []
+
+    def fake_run_jobs(jobs, workers, desc):
+        seen.extend(jobs)
+        return [(j, {"vggt": {"auc5": 1.0, "auc10": 2.0, "pose_auc5": 3.0}}) for j in jobs]
+
+    monkeypatch.setattr(bench, "run_jobs", fake_run_jobs)
+    args = build_parser().parse_args(["synth", "benchmark", "--split", "ring", "--out", str(tmp_path),
+                                      "--sequences", "2", "--views", "4", "8", "--workers", "1"])
+    assert args.split == "ring" and args.sequences == 2 and args.views == [4, 8]
+    assert args.func(args) == 0
+    assert sorted(Path(j.out).parent.name for j in seen) == ["ring-4"] * 2 + ["ring-8"] * 2
+    cal = json.loads((tmp_path / "calibration_ring.json").read_text())
+    assert set(cal["splits"]) == {"ring-4", "ring-8"}
+    assert "| ring-8 | 1.0 / 2.0 / 3.0 |" in (tmp_path / "calibration_ring.md").read_text()
+    assert not (tmp_path / "calibration.json").exists()
 
 
 def test_calibration_means_and_table():

@@ -3,7 +3,11 @@
 Benchmark: ``DIR/<family>-<N>/<seq id>/`` for every family x N in {4, 8, 16} (8 sequences each by
 default, 32 with ``full``), plus windows of the real ``hololens-000`` sequence as ``DIR/hololens-<N>/``.
 Every scene has ``prior.npz`` (vggt profile) and ``prior_<profile>.npz`` for the others. The prior of
-each profile is scored against the ground truth (robust Sim3, ``ggpt.eval``) into ``calibration.json``.
+each profile is scored against the ground truth (robust Sim3, ``ggpt.eval``) into ``calibration.json``
+(``calibration_<families>.json`` for the ring and realistic families, which have splits of their own).
+
+Splits: ``bench`` (indoor, outdoor, object), ``ring`` and ``realistic`` draw from the evaluation seed
+stream; ``dev`` draws the same kinds of worlds of any family from a disjoint stream, to tune on.
 
 Training: ``DIR/<seq id>/`` indoor sequences of 4 to 16 views; sharded and resumable.
 """
@@ -19,15 +23,17 @@ from pathlib import Path
 import numpy as np
 
 from ggpt.prior.simulated import PROFILES
-from ggpt.synth.generate import (DONE, hash_seed, is_done, prior_filename, profiles_version, render_sequence,
-                                 simulate_priors, write_sequence)
+from ggpt.synth.generate import (DONE, get_capture, hash_seed, is_done, prior_filename, profiles_version,
+                                 render_sequence, simulate_priors, write_sequence)
 
 log = logging.getLogger(__name__)
 
 VIEW_COUNTS = (4, 8, 16)
 BENCH_FAMILIES = ("indoor", "outdoor", "object")
+EXTRA_FAMILIES = ("ring", "realistic")  # evaluation splits of their own, without hololens windows
 METRICS = ("auc5", "auc10", "pose_auc5")
-SPLITS = ("bench", "dev")  # seed streams: the evaluation splits, and a disjoint one to tune on
+STREAMS = ("bench", "dev")  # seed streams: the evaluation splits, and a disjoint one to tune on
+SPLITS = STREAMS + EXTRA_FAMILIES
 
 
 @dataclass(frozen=True)
@@ -42,6 +48,12 @@ class Job:
     start: int = 0
     stride: int = 1
     split: str = "bench"  # seed stream: "bench" (the evaluation splits) or "dev" (for tuning, disjoint seeds)
+
+    @property
+    def world(self) -> str:
+        """The world family of a synthetic job (a family with several alternates them by index)."""
+        worlds = get_capture(self.family).worlds
+        return worlds[self.index % len(worlds)]
 
 
 def _init_worker() -> None:
@@ -89,8 +101,8 @@ def run_job(job: Job) -> tuple[Job, dict]:
         meta = {"source": job.source, "frames": frames}
     else:
         seed = job_seed(job)
-        seq = render_sequence(job.family, job.num_views, seed)
-        meta = {}
+        seq = render_sequence(job.family, job.num_views, seed, world=job.world)
+        meta = {} if job.world == job.family else {"world": job.world}
     scores = _score(seq.scene.gt, seq.priors)
     write_sequence(seq, root, meta={**meta, "scores": scores, "profiles_version": version})
     return job, scores
@@ -114,14 +126,38 @@ def _rescore(root: Path, info: dict, version: int) -> dict:
     return scores
 
 
-def benchmark_jobs(out: Path, sequences: int, hololens: Path | None, families=BENCH_FAMILIES,
-                   view_counts=VIEW_COUNTS, split: str = "bench") -> list[Job]:
-    """The jobs of a benchmark folder; ``split="dev"`` draws other seeds (a tuning set, never evaluated on)."""
+def split_families(split: str, families: tuple[str, ...] | None = None) -> tuple[str, ...]:
+    """The families of a split: ``ring`` and ``realistic`` are their own; ``bench`` and ``dev`` take any."""
     if split not in SPLITS:
-        raise ValueError(f"benchmark_jobs: split {split!r} is not one of {SPLITS}")
-    jobs = [Job(f, n, i, str(out / f"{f}-{n}" / f"{i:04d}"), split=split) for n in sorted(view_counts, reverse=True)
+        raise ValueError(f"benchmark split {split!r} is not one of {SPLITS}")
+    if split in EXTRA_FAMILIES:
+        if families is not None and tuple(families) != (split,):
+            raise ValueError(f"benchmark split {split!r} has the {split} family only, not {tuple(families)}")
+        return (split,)
+    families = BENCH_FAMILIES if families is None else tuple(families)
+    for f in families:
+        get_capture(f)
+    return families
+
+
+def calibration_stem(families: tuple[str, ...]) -> str:
+    """``calibration`` for the original families, ``calibration_<f>_...`` naming any others (one file each)."""
+    extra = [f for f in families if f not in BENCH_FAMILIES]
+    return "_".join(["calibration", *extra])
+
+
+def benchmark_jobs(out: Path, sequences: int, hololens: Path | None, families=None, view_counts=VIEW_COUNTS,
+                   split: str = "bench") -> list[Job]:
+    """The jobs of a benchmark folder; ``split="dev"`` draws other seeds (a tuning set, never evaluated on).
+
+    ``families`` defaults to the split's (``split_families``); the ring and realistic splits draw from the
+    evaluation seed stream and have no hololens windows.
+    """
+    families = split_families(split, families)
+    stream = "dev" if split == "dev" else "bench"
+    jobs = [Job(f, n, i, str(out / f"{f}-{n}" / f"{i:04d}"), split=stream) for n in sorted(view_counts, reverse=True)
             for f in families for i in range(sequences)]
-    if hololens is not None:
+    if hololens is not None and split in STREAMS:
         from ggpt.synth.importer import read_rgbd, window_starts
 
         total = len(read_rgbd(hololens)[0])
@@ -170,7 +206,7 @@ def calibration(results: list[tuple[Job, dict]]) -> dict:
 
 def _split_key(split: str) -> tuple:
     fam, n = split.rsplit("-", 1)
-    order = {f: i for i, f in enumerate(BENCH_FAMILIES + ("hololens",))}
+    order = {f: i for i, f in enumerate(BENCH_FAMILIES + EXTRA_FAMILIES + ("hololens",))}
     return order.get(fam, 99), int(n)
 
 

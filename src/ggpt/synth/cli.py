@@ -22,13 +22,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, required=True, help="output folder (outside the repository)")
     p.add_argument("--sequences", type=int, default=8, help="sequences per split (default 8)")
     p.add_argument("--full", action="store_true", help="32 sequences per split, as in the paper")
-    p.add_argument("--families", nargs="+", default=["indoor", "outdoor", "object"])
+    p.add_argument("--families", nargs="+", default=None,
+                   help="families of a bench or dev split (default indoor outdoor object; also ring, realistic)")
     p.add_argument("--views", nargs="+", type=int, default=[4, 8, 16])
     p.add_argument("--hololens", type=Path, default=HOLOLENS, help="real RGB-D sequence for the hololens-N splits")
     p.add_argument("--no-hololens", action="store_true", help="skip the real-image splits")
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--split", choices=["bench", "dev"], default="bench",
-                   help="'dev' draws disjoint seeds: a set to tune thresholds on, never the evaluation splits")
+    p.add_argument("--split", choices=["bench", "dev", "ring", "realistic"], default="bench",
+                   help="'ring' / 'realistic': the object-ring and the photometric evaluation splits (no hololens); "
+                        "'dev' draws disjoint seeds: a set to tune thresholds on, never the evaluation splits")
     p.set_defaults(func=run_benchmark)
 
     p = ss.add_parser("train", help="write indoor training sequences (4 to 16 views), sharded and resumable")
@@ -61,22 +63,25 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_benchmark(args: argparse.Namespace) -> int:
-    from ggpt.synth.bench import benchmark_jobs, calibration, calibration_table, run_jobs
+    from ggpt.synth.bench import (STREAMS, benchmark_jobs, calibration, calibration_stem, calibration_table, run_jobs,
+                                  split_families)
 
     sequences = 32 if args.full else args.sequences
-    hololens = None if args.no_hololens else args.hololens
+    families = split_families(args.split, None if args.families is None else tuple(args.families))
+    hololens = None if args.no_hololens or args.split not in STREAMS else args.hololens
     if hololens is not None and not hololens.exists():
         raise FileNotFoundError(f"real sequence {hololens} does not exist (pass --no-hololens to skip it)")
     t0 = time.time()
-    jobs = benchmark_jobs(args.out, sequences, hololens, tuple(args.families), tuple(args.views), args.split)
+    jobs = benchmark_jobs(args.out, sequences, hololens, families, tuple(args.views), args.split)
     results = run_jobs(jobs, args.workers, "benchmark")
     cal = calibration(results)
     wall = time.time() - t0
     table = calibration_table(cal)
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "calibration.json").write_text(json.dumps({"splits": cal, "sequences_per_split": sequences,
-                                                           "wall_seconds": round(wall, 1)}, indent=1))
-    (args.out / "calibration.md").write_text(table + "\n")
+    stem = calibration_stem(families)
+    (args.out / f"{stem}.json").write_text(json.dumps({"splits": cal, "sequences_per_split": sequences,
+                                                       "wall_seconds": round(wall, 1)}, indent=1))
+    (args.out / f"{stem}.md").write_text(table + "\n")
     print(table)
     print(f"\n{len(jobs)} sequences in {wall:.0f} s -> {args.out}")
     return 0
