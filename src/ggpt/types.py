@@ -277,8 +277,10 @@ class SfMResult:
         guidance: (N, H, W, 3) X_s averaged per pixel (the links x_{d->s}); zero where unlinked.
         guidance_mask: (N, H, W) bool, pixels linked to X_s.
         excluded_views: views left out of BA and DLT (no matches to any other view).
-        ba_converged: whether BA succeeded (False means the prior's cameras were kept).
+        ba_converged: whether BA's cameras were accepted by the held-out test (``ggpt.sfm.acceptance``);
+            False means the prior's cameras were kept.
         timings: seconds per sub-stage.
+        ba_report: what BA did and why (``ba_decision``, ``ba_reason``, track counts, held-out errors).
     """
 
     cameras: Cameras
@@ -292,6 +294,7 @@ class SfMResult:
     excluded_views: list[int] = field(default_factory=list)
     ba_converged: bool = True
     timings: dict[str, float] = field(default_factory=dict)
+    ba_report: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.points = _check(self.points, "points", (None, 3))

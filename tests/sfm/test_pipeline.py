@@ -15,8 +15,11 @@ def _observing_views(res):
 
 def test_exact_matches_and_cameras_give_exact_points_and_guidance():
     room = box_room(4, 64, 48)
-    res = run_sfm(room.views, room.prior(), room.matches)
-    assert res.ba_converged and res.excluded_views == []
+    prior = room.prior()
+    res = run_sfm(room.views, prior, room.matches)
+    # exact cameras: BA cannot explain the held-out matches better, so the prior's cameras are kept
+    assert not res.ba_converged and res.ba_report["ba_decision"] == "rejected" and res.excluded_views == []
+    assert res.cameras is prior.cameras
     assert len(res.points) > 0.5 * 4 * 64 * 48 and torch.isfinite(res.points).all()
     # X_s lies on the walls and reprojects exactly onto every observation
     lo, hi = torch.tensor(BOX_LO), torch.tensor(BOX_HI)

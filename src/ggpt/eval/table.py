@@ -9,7 +9,7 @@ from pathlib import Path
 
 def fmt(v) -> str:
     if v is None or (isinstance(v, float) and math.isnan(v)):
-        return "-"
+        return "n/a"
     if isinstance(v, float):
         if v != 0 and abs(v) < 0.01:
             return f"{v:.3g}"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, field
 
+import numpy as np
 import torch
 
 from ggpt.matching.base import build_matcher, expand_matchers
@@ -12,6 +13,7 @@ from ggpt.matching.cycle import cycle_error, transitive_support
 from ggpt.matching.default import FlowMatcherConfig, farneback_config
 from ggpt.matching.ensemble import ensemble, takes_second
 from ggpt.matching.prior_flow import prior_warps
+from ggpt.matching.sparse import PairCorrection, SparseConfig, consistent_matches, correct_warp, extract_features
 from ggpt.types import Matches, Prior, ValidationError, Views
 
 log = logging.getLogger(__name__)
@@ -45,6 +47,8 @@ class MatchConfig:
     cycle_sigma_pair_px: float = 0.4  # two views only
     support_px: float = 1.5
     support_views: int = 6  # third views tried per pair (the most overlapping ones)
+    sparse_init: bool = False  # correct the prior's starting warps by sparse matches (ggpt.matching.sparse)
+    sparse: SparseConfig = field(default_factory=SparseConfig)
     dis: FlowMatcherConfig = field(default_factory=FlowMatcherConfig)
     farneback: FlowMatcherConfig = field(default_factory=farneback_config)
     roma_width: int = 1920  # RoMa upsampling width (supplementary C.1: full-HD inputs)
@@ -71,9 +75,8 @@ def match_views(views: Views, prior: Prior | None, config: MatchConfig | None = 
         raise ValidationError(f"match_views: prior point maps {tuple(prior.points.shape[:3])} do not match "
                               f"views {(len(views), views.height, views.width)}")
     names = [m for name in (config.matcher, config.second) if name for m in expand_matchers(name)]
-    result, weighted = _match_all(views, prior, names[0], config)
-    for name in names[1:]:
-        other, other_weighted = _match_all(views, prior, name, config)
+    (result, weighted), *others = _match_all(views, prior, names, config)
+    for other, other_weighted in others:
         weighted = torch.where(takes_second(result, other), other_weighted, weighted)
         result = ensemble(result, other)
     if weighted.any():
@@ -93,14 +96,19 @@ def _consistency_weighting(m: Matches, weighted, config: MatchConfig) -> Matches
                    cycle_error=m.cycle_error)
 
 
-def _match_all(views: Views, prior: Prior | None, name: str, config: MatchConfig):
-    """One matcher over all overlapping ordered pairs: Matches and, per pixel, whether the stage weights it."""
-    matcher = build_matcher(name, config)
+def _match_all(views: Views, prior: Prior | None, names: list[str], config: MatchConfig):
+    """Each matcher over all overlapping ordered pairs, from one initial warp per pair.
+
+    Returns:
+        per matcher: Matches and, per pixel, whether the stage weights it.
+    """
+    matchers = [build_matcher(name, config) for name in names]
     n, h, w = len(views), views.height, views.width
-    warp = torch.full((n, n, h, w, 2), UNMATCHED)
-    certainty = torch.zeros(n, n, h, w)
+    warps = [torch.full((n, n, h, w, 2), UNMATCHED) for _ in names]
+    certainties = [torch.zeros(n, n, h, w) for _ in names]
+    starts = InitialWarps(views, prior, config) if prior is not None else None
     for i in range(n):
-        init, visible = prior_warps(prior, i) if prior is not None else (None, None)
+        init, visible = starts.for_view(i) if starts is not None else (None, None)
         for k in range(n):
             if k == i:
                 continue
@@ -108,11 +116,61 @@ def _match_all(views: Views, prior: Prior | None, name: str, config: MatchConfig
                 log.debug("matching: views %d -> %d overlap %.3f < %.3f, skipped", i, k,
                           float(visible[k].float().mean()), config.min_overlap)
                 continue
-            pair = matcher.match(views.images[i], views.images[k], None if init is None else init[k])
-            if tuple(pair.warp.shape) != (h, w, 2):
-                raise ValidationError(f"matcher {name!r} returned a warp of shape {tuple(pair.warp.shape)} for "
-                                      f"views {i} -> {k}; expected {(h, w, 2)}")
-            warp[i, k] = pair.warp.float().cpu()
-            certainty[i, k] = pair.certainty.float().cpu().clamp(0.0, 1.0)
-    weighted = torch.full((n, n, h, w), bool(getattr(matcher, "consistency_weighting", False)))
-    return Matches(warp=warp, certainty=certainty, cycle_error=cycle_error(warp)), weighted
+            for name, matcher, warp, certainty in zip(names, matchers, warps, certainties):
+                pair = matcher.match(views.images[i], views.images[k], None if init is None else init[k])
+                if tuple(pair.warp.shape) != (h, w, 2):
+                    raise ValidationError(f"matcher {name!r} returned a warp of shape {tuple(pair.warp.shape)} "
+                                          f"for views {i} -> {k}; expected {(h, w, 2)}")
+                warp[i, k] = pair.warp.float().cpu()
+                certainty[i, k] = pair.certainty.float().cpu().clamp(0.0, 1.0)
+    if starts is not None:
+        log.info("matching: %s", starts.summary())
+    out = []
+    for matcher, warp, certainty in zip(matchers, warps, certainties):
+        weighted = torch.full((n, n, h, w), bool(getattr(matcher, "consistency_weighting", False)))
+        out.append((Matches(warp=warp, certainty=certainty, cycle_error=cycle_error(warp)), weighted))
+    return out
+
+
+class InitialWarps:
+    """The starting warp of every pair: the prior's, corrected by sparse matches (``ggpt.matching.sparse``).
+
+    Sparse matches are computed once per unordered pair; ``corrections`` records per ordered pair
+    how its start was made.
+    """
+
+    def __init__(self, views: Views, prior: Prior, config: MatchConfig) -> None:
+        self.views, self.prior, self.config = views, prior, config
+        self.features = extract_features(views.gray(), config.sparse) if config.sparse_init else None
+        self._pairs: dict[tuple[int, int], tuple] = {}
+        self.corrections: dict[tuple[int, int], PairCorrection] = {}
+
+    def for_view(self, i: int):
+        """warp (N, H, W, 2) and visible (N, H, W) from view i (``prior_warps``), corrected where possible."""
+        init, visible = prior_warps(self.prior, i)
+        if self.features is None:
+            return init, visible
+        cams = self.prior.cameras
+        for k in range(len(self.views)):
+            if k == i or visible[k].float().mean() < self.config.min_overlap:
+                continue
+            pa, pb = self._matches(i, k)
+            c = correct_warp(self.prior.points[i], cams.extrinsics[k], cams.intrinsics[k], init[k], pa, pb,
+                             self.config.sparse)
+            init[k] = c.warp
+            self.corrections[(i, k)] = c
+        return init, visible
+
+    def _matches(self, i: int, k: int):
+        key = (min(i, k), max(i, k))
+        if key not in self._pairs:
+            self._pairs[key] = consistent_matches(self.features[key[0]], self.features[key[1]], self.config.sparse)
+        pa, pb = self._pairs[key]
+        return (pa, pb) if i == key[0] else (pb, pa)
+
+    def summary(self) -> str:
+        c = list(self.corrections.values())
+        fixed = [x for x in c if x.method != "prior"]
+        shift = float(np.median([x.median_shift_px for x in fixed])) if fixed else 0.0
+        return (f"{len(fixed)} of {len(c)} pair starts corrected by sparse matches "
+                f"(median shift {shift:.1f} px, median {np.median([x.matches for x in c]) if c else 0:.0f} matches)")

@@ -120,3 +120,26 @@ def select_anchors(score: Tensor, eligible: Tensor, config: AnchorConfig = Ancho
     idx = top_idx[keep]
     return views, torch.stack([idx % w, idx // w], dim=1)
 
+
+
+def held_out_pixels(eligible: Tensor, anchor_view: Tensor, anchor_pixel: Tensor, per_view: int,
+                    seed: int = 0) -> tuple[Tensor, Tensor]:
+    """A random sample of eligible pixels that are not anchors: tracks BA never sees, to judge it by.
+
+    Args:
+        eligible: (N, H, W) bool; anchor_view (M,), anchor_pixel (M, 2) the BA anchors.
+        per_view: pixels drawn per view (fewer where fewer are left).
+    Returns:
+        view (K,) long and pixel (K, 2) long (u, v).
+    """
+    n, h, w = eligible.shape
+    free = eligible.clone()
+    free[anchor_view, anchor_pixel[:, 1], anchor_pixel[:, 0]] = False
+    g = torch.Generator().manual_seed(seed)
+    views, pixels = [], []
+    for i in range(n):
+        idx = torch.nonzero(free[i].reshape(-1), as_tuple=True)[0]
+        pick = idx[torch.randperm(len(idx), generator=g)[:per_view]]
+        views.append(torch.full((len(pick),), i, dtype=torch.long))
+        pixels.append(torch.stack([pick % w, pick // w], dim=1))
+    return torch.cat(views), torch.cat(pixels)

@@ -223,19 +223,44 @@ def bench_scenes(root: str | Path, config, width: int = 518) -> dict[str, dict[s
         matches = match_views(scene.views, scene.prior)
         t_match = time.perf_counter() - t0
         res = run_sfm(scene.views, scene.prior, matches, config)
+        rep = res.ba_report
         row = {"time_match_s": t_match, **res.timings, "ba_converged": float(res.ba_converged),
-               "num_points": len(res.points), "guided_fraction": float(res.guidance_mask.float().mean())}
+               "ba_accepted": float(res.ba_converged), "ba_decision": rep.get("ba_decision"),
+               "ba_reason": rep.get("ba_reason"), "ba_obs_per_track": rep.get("ba_obs_per_track"),
+               "ba_tracks": rep.get("ba_tracks"), "ba_weak_views": len(rep.get("ba_weak_views", [])),
+               "ba_heldout_prior_px": rep.get("heldout_prior_px"), "ba_heldout_px": rep.get("heldout_ba_px"),
+               "num_points": len(res.points), "xs_obs_per_point": len(res.obs_point) / max(len(res.points), 1),
+               "guided_fraction": float(res.guidance_mask.float().mean()), **pair_counts(matches, config)}
         row.update({f"prior_{k}": v for k, v in camera_errors(scene.prior.cameras, scene.gt.cameras).items()})
         row.update({f"ba_{k}": v for k, v in camera_errors(res.cameras, scene.gt.cameras).items()})
         row.update(issue_metrics(scene, matches, res, t_match))
         rows[path.name] = row
     if rows:
-        keys = [k for k in next(iter(rows.values())) if k.startswith(SUMMARY_PREFIXES)]
-        rows["mean"] = {k: float(np.nanmean([r[k] for r in rows.values()])) for k in keys}
+        rows["mean"] = mean_row(list(rows.values()))
     return rows
 
 
-SUMMARY_PREFIXES = ("match_", "pose_auc", "xs_", "prior_accuracy", "time_")
+SUMMARY_PREFIXES = ("match_", "pose_auc", "xs_", "prior_accuracy", "time_", "ba_accepted", "ba_obs_per_track",
+                    "pairs_")
+
+
+def mean_row(rows: list[dict]) -> dict:
+    """Mean of every summary key over the rows that measured it (None: n/a everywhere)."""
+    keys = [k for k in rows[0] if k.startswith(SUMMARY_PREFIXES)]
+    out = {}
+    for k in keys:
+        vals = [float(r[k]) for r in rows if isinstance(r.get(k), (int, float)) and np.isfinite(r[k])]
+        out[k] = float(np.mean(vals)) if vals else None
+    return out
+
+
+def pair_counts(matches, config, min_matches: int = 100) -> dict[str, int]:
+    """Ordered pairs with at least ``min_matches`` trusted matches under M_BA and under M_DLT."""
+    from ggpt.sfm.masks import match_masks
+
+    m_ba, m_dlt = match_masks(matches, config.masks)
+    return {f"pairs_{min_matches}_ba": int((m_ba.sum((2, 3)) >= min_matches).sum()),
+            f"pairs_{min_matches}_dlt": int((m_dlt.sum((2, 3)) >= min_matches).sum())}
 
 
 def issue_metrics(scene, matches, res, time_matching_s: float) -> dict[str, float]:
@@ -253,14 +278,22 @@ def issue_metrics(scene, matches, res, time_matching_s: float) -> dict[str, floa
     from ggpt.matching.bench import match_scores
 
     gt = scene.gt
-    out = {k: v for k, v in match_scores(matches, gt).items() if k.startswith("match_")}
+    has_depth = bool(gt.valid.any())
+    na = {k: None for k in ("match_precision_2px", "match_coverage", "xs_accuracy_1cm", "xs_accuracy_5cm",
+                            "prior_accuracy_1cm", "prior_accuracy_5cm", "xs_completeness_1cm")}
+    out = {k: v for k, v in match_scores(matches, gt).items() if k.startswith("match_")} if has_depth else {}
     out.update({f"{k}_prior": v for k, v in pose_auc(scene.prior.cameras, gt.cameras, (1, 5)).items()})
     out.update({f"{k}_ba": v for k, v in pose_auc(res.cameras, gt.cameras, (1, 5)).items()})
+    out["xs_pixel_coverage"] = float(res.guidance_mask.float().mean() * 100)
+    out["time_matching_s"] = time_matching_s
+    out["time_total_s"] = time_matching_s + res.timings.get("time_total_s", 0.0)
+    if not has_depth:  # no ground-truth depth: what needs it is not measured (n/a), never 0
+        return {**out, **na}
     linked = res.guidance_mask & gt.valid
     ref = gt.points()[linked]
     for name, pts in (("xs", res.guidance[linked]), ("prior", scene.prior.points[linked])):
         if len(ref) < 3:
-            out.update({f"{name}_accuracy_1cm": 0.0, f"{name}_accuracy_5cm": 0.0})
+            out.update({f"{name}_accuracy_1cm": None, f"{name}_accuracy_5cm": None})
             continue
         err = (apply_sim3(robust_sim3(pts, ref), pts) - ref).norm(dim=1)
         out[f"{name}_accuracy_1cm"] = float((err < 0.01).float().mean() * 100)
@@ -270,9 +303,6 @@ def issue_metrics(scene, matches, res, time_matching_s: float) -> dict[str, floa
                         "xs_within_5cm": out["xs_accuracy_5cm"] / 100})
     view, pix = first_observations(res.obs_point, res.obs_view, res.obs_pixel, len(res.points))
     out["xs_completeness_1cm"] = evaluate_sparse(res.points, view, pix, gt, thresholds=(0.01,))["completeness_1cm"]
-    out["xs_pixel_coverage"] = float(res.guidance_mask.float().mean() * 100)
-    out["time_matching_s"] = time_matching_s
-    out["time_total_s"] = time_matching_s + res.timings.get("time_total_s", 0.0)
     return out
 
 

@@ -50,6 +50,9 @@ class BAConfig:
     camera_model: str = "SIMPLE_PINHOLE"  # or "PINHOLE"
     shared_camera: bool = True  # one intrinsics for all views (False: one camera per view)
     refine_focal: bool = True
+    # the focal length is refined only at fields of view at least this wide: at narrow ones it trades
+    # with the distance to the scene and BA drifts along that valley (module docstring of ggpt.sfm.acceptance)
+    focal_min_fov_deg: float = 40.0
     refine_principal_point: bool = False
     loss_scale_px: float = 1.0  # Cauchy scale of L_r, in pixels of reprojection error (module docstring)
     # DESIGN: 1e-6 instead of Ceres' default took 16 s -> 3 s; 1e-4 (two passes) took 4.6 s -> 0.7 s
@@ -155,14 +158,16 @@ def build_reconstruction(cameras: Cameras, views: list[int], points: Tensor, tra
 
 
 def bundle_adjust(cameras: Cameras, points: Tensor, tracks: Tracks, views: list[int] | None = None,
-                  config: BAConfig = BAConfig()) -> BAResult:
+                  config: BAConfig = BAConfig(), held: list[int] | tuple[int, ...] = ()) -> BAResult:
     """Refine poses (and the focal length) of ``views`` from the tracks; keep the prior on failure.
 
     Args:
         cameras: N prior cameras.
         points: (M, 3) initial 3D points of the tracks (the prior's points at the anchors).
         tracks: M tracks (pixels (M, N, 2), visible (M, N)).
-        views: views to adjust (default all); the others keep their cameras.
+        views: views in the problem (default all); the others keep their cameras.
+        held: views among them whose poses stay fixed (too weakly constrained to move); with any,
+            the gauge is theirs and the result is not moved back to the prior frame.
     Returns:
         BAResult; ``converged`` is False (and the cameras are the prior's) when there were too few
         tracks, the final cost is not below the initial one, or the result is not finite.
@@ -182,14 +187,21 @@ def bundle_adjust(cameras: Cameras, points: Tensor, tracks: Tracks, views: list[
     if num_tracks < config.min_tracks:
         return _failed(cameras, f"only {num_tracks} tracks seen in >= 2 views (need {config.min_tracks})",
                        num_tracks, num_obs)
+    fov = float(np.degrees(2 * np.arctan(cameras.width / 2 / float(cameras.intrinsics[views, 0, 0].double().mean()))))
+    config = replace(config, refine_focal=config.refine_focal and fov >= config.focal_min_fov_deg)
     opts = ba_options(config)
     t0 = time.perf_counter()
     init, iterations = float("nan"), 0
-    for k, gauge in enumerate(config.gauges):
+    held = sorted(set(held) & set(views))
+    gauges = config.gauges if not held else (config.gauges[-1],)
+    for k, gauge in enumerate(gauges):
         ba_config = pycolmap.BundleAdjustmentConfig()
         for i in views:
             ba_config.add_image(i + 1)
-        ba_config.fix_gauge(getattr(pycolmap.BundleAdjustmentGauge, gauge))
+        for i in held:
+            ba_config.set_constant_rig_from_world_pose(rec.image(i + 1).frame_id)
+        if not held:
+            ba_config.fix_gauge(getattr(pycolmap.BundleAdjustmentGauge, gauge))
         summary = _ceres_summary(pycolmap.create_default_bundle_adjuster(opts, ba_config, rec).solve())
         init = float(summary.initial_cost) if k == 0 else init
         iterations += int(summary.num_successful_steps + summary.num_unsuccessful_steps)
@@ -201,12 +213,13 @@ def bundle_adjust(cameras: Cameras, points: Tensor, tracks: Tracks, views: list[
         image = rec.image(i + 1)
         ext[i] = torch.from_numpy(cam_from_world(image)).float()
         K[i] = torch.from_numpy(intrinsics_from_colmap(rec.camera(image.camera_id))).float()
-    ext = _back_to_prior_frame(ext, cameras.extrinsics, views)
+    if not held:
+        ext = _back_to_prior_frame(ext, cameras.extrinsics, views)
     finite = bool(torch.isfinite(ext).all() and torch.isfinite(K).all() and (K[:, 0, 0] > 0).all())
     improved = np.isfinite(final) and (final < init or final == init == 0.0)
     result = BAResult(cameras, False, init, final, iterations, num_tracks, num_obs, summary.message,
                       {"termination": str(summary.termination_type), "time_build_s": t_build,
-                       "time_solve_s": t_solve})
+                       "time_solve_s": t_solve, "held_views": held, "refine_focal": config.refine_focal})
     if not (finite and improved):
         why = "non-finite cameras" if not finite else f"final cost {final:.4g} not below initial {init:.4g}"
         return _failed(cameras, why, num_tracks, num_obs, result)
@@ -239,3 +252,28 @@ def _failed(cameras: Cameras, why: str, num_tracks: int, num_obs: int, result: B
     result = result or BAResult(cameras, False, num_tracks=num_tracks, num_observations=num_obs)
     result.cameras, result.converged, result.message = cameras, False, why
     return result
+
+
+def weak_views(tracks: Tracks, views: list[int], width: int, height: int, min_observations: int = 50,
+               min_cells: int = 4, grid: int = 4) -> list[int]:
+    """Views whose multi-view observations are too few or too clustered for BA to place them.
+
+    An observation counts when its track is seen in at least two of ``views``; spread is the
+    number of cells of a ``grid`` x ``grid`` partition of the image that hold one.
+
+    Returns:
+        the weak views (sorted).
+    """
+    include = torch.zeros(tracks.visible.shape[1], dtype=torch.bool)
+    include[views] = True
+    vis = tracks.visible & include[None]
+    vis &= (vis.sum(1) >= 2)[:, None]
+    weak = []
+    for v in views:
+        p = tracks.pixels[vis[:, v], v]
+        cx = (p[:, 0] / width * grid).long().clamp(0, grid - 1)
+        cy = (p[:, 1] / height * grid).long().clamp(0, grid - 1)
+        cells = len(torch.unique(cy * grid + cx)) if len(p) else 0
+        if len(p) < min_observations or cells < min_cells:
+            weak.append(v)
+    return weak

@@ -9,11 +9,12 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
-from ggpt.sfm.anchors import AnchorConfig, saliency, select_anchors
-from ggpt.sfm.bundle_adjustment import BAConfig, bundle_adjust
+from ggpt.sfm.acceptance import AcceptanceConfig, accept_ba
+from ggpt.sfm.anchors import AnchorConfig, held_out_pixels, saliency, select_anchors
+from ggpt.sfm.bundle_adjustment import BAConfig, bundle_adjust, weak_views
 from ggpt.sfm.guidance import guidance_maps
 from ggpt.sfm.masks import MaskConfig, match_masks
-from ggpt.sfm.tracks import tracks_from_anchors, view_tracks
+from ggpt.sfm.tracks import Tracks, chain_tracks, tracks_from_anchors, view_tracks
 from ggpt.sfm.triangulation import DLTConfig, filter_points, fundamental_matrices, triangulate_dlt
 from ggpt.types import Cameras, Matches, Prior, SfMResult, ValidationError, Views
 
@@ -28,8 +29,14 @@ class SfMConfig:
     anchors: AnchorConfig = field(default_factory=AnchorConfig)
     ba: BAConfig = field(default_factory=BAConfig)
     dlt: DLTConfig = field(default_factory=DLTConfig)
+    acceptance: AcceptanceConfig = field(default_factory=AcceptanceConfig)
     run_ba: bool = True  # False: triangulate with the prior's cameras
     min_view_matches: int = 1  # a view with fewer M_DLT matches to all others (both ways) is left out
+    chain_hops: int = 1  # BA tracks are extended through their views' onward matches this many times
+    chain_agree_px: float = 1.5  # proposals of one view reached along several chains must agree this well
+    heldout_per_view: int = 256  # trusted non-anchor pixels per view held out of BA to judge it by
+    min_view_observations: int = 50  # a view with fewer multi-view BA observations keeps its prior pose ...
+    min_view_cells: int = 4  # ... or with observations in fewer cells of a 4 x 4 grid
 
 
 def excluded_views(m_dlt: Tensor, min_matches: int = 1) -> list[int]:
@@ -85,23 +92,14 @@ def run_sfm(views: Views, prior: Prior, matches: Matches, config: SfMConfig = Sf
     included = [i for i in range(len(views)) if i not in excluded]
     lap("masks")
 
-    cameras, converged = prior.cameras, False
+    cameras, report = prior.cameras, {"ba_decision": "skipped", "ba_reason": "BA not run"}
     if config.run_ba and len(included) >= 2:
-        eligible = m_ba.any(1)  # (N, H, W): the anchor view plus >= 1 other
-        anchor_view, anchor_pixel = select_anchors(saliency(views.gray(), config.anchors.saliency), eligible,
-                                                   config.anchors)
-        tracks = tracks_from_anchors(matches.warp, m_ba, anchor_view, anchor_pixel)
-        lap("anchors")
-        init = prior.points[anchor_view, anchor_pixel[:, 1], anchor_pixel[:, 0]]
-        ba = bundle_adjust(prior.cameras, init, tracks, included, config.ba)
-        cameras, converged = ba.cameras, ba.converged
-        log.info("BA: %d tracks, %d observations, cost %.4g -> %.4g in %d iterations (%s)", ba.num_tracks,
-                 ba.num_observations, ba.initial_cost, ba.final_cost, ba.iterations,
-                 "converged" if converged else f"failed: {ba.message}")
-    else:
-        timings["time_anchors_s"] = 0.0
+        cameras, report = _adjust(views, prior, matches, m_ba, included, config)
+    elif config.run_ba:
+        report["ba_reason"] = f"only {len(included)} view(s) with trusted matches"
     lap("ba")
-
+    timings["time_anchors_s"] = report.pop("time_anchors_s", 0.0)  # anchors and tracks, part of BA's lap
+    timings["time_ba_s"] -= timings["time_anchors_s"]
     points, colors, obs_point, obs_view, obs_pixel = triangulate_views(views, matches.warp, m_dlt, included,
                                                                        cameras, config.dlt)
     lap("dlt")
@@ -109,7 +107,56 @@ def run_sfm(views: Views, prior: Prior, matches: Matches, config: SfMConfig = Sf
     lap("guidance")
     timings["time_total_s"] = time.perf_counter() - t_start
     return SfMResult(cameras, points, colors, obs_point, obs_view, obs_pixel, guidance, mask,
-                     excluded_views=excluded, ba_converged=converged, timings=timings)
+                     excluded_views=excluded, ba_converged=report["ba_decision"] == "accepted", timings=timings,
+                     ba_report=report)
+
+
+def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included: list[int],
+            config: SfMConfig) -> tuple[Cameras, dict]:
+    """Anchors, tracks, BA and its held-out acceptance test: the cameras to use and what happened.
+
+    The report holds ``ba_decision`` ("accepted", "rejected" or "failed"), ``ba_reason``, the track
+    statistics (``ba_tracks``, ``ba_obs_per_track``), the held views and the held-out errors.
+    """
+    t0 = time.perf_counter()
+    eligible = m_ba.any(1)  # (N, H, W): the anchor view plus >= 1 other
+    anchor_view, anchor_pixel = select_anchors(saliency(views.gray(), config.anchors.saliency), eligible,
+                                               config.anchors)
+    tracks = _tracks(matches, m_ba, anchor_view, anchor_pixel, config)
+    held_view, held_pixel = held_out_pixels(eligible, anchor_view, anchor_pixel, config.heldout_per_view)
+    heldout = _tracks(matches, m_ba, held_view, held_pixel, config)
+    t_tracks = time.perf_counter() - t0
+    weak = weak_views(tracks, included, views.width, views.height, config.min_view_observations,
+                      config.min_view_cells)
+    in_ba = [i for i in included if i not in weak]
+    vis = tracks.visible[:, included]
+    used = vis.sum(1) >= 2
+    report = {"ba_tracks": int(used.sum()),
+              "ba_obs_per_track": float(vis[used].sum(1).float().mean()) if bool(used.any()) else float("nan"),
+              "ba_weak_views": weak, "time_anchors_s": t_tracks}
+    if len(in_ba) < 2:
+        return prior.cameras, {**report, "ba_decision": "failed",
+                               "ba_reason": f"only {len(in_ba)} view(s) constrained well enough to adjust"}
+    init = prior.points[anchor_view, anchor_pixel[:, 1], anchor_pixel[:, 0]]
+    ba = bundle_adjust(prior.cameras, init, tracks, included, config.ba, held=weak)
+    log.info("BA: %d tracks, %d observations, cost %.4g -> %.4g in %d iterations (%s)", ba.num_tracks,
+             ba.num_observations, ba.initial_cost, ba.final_cost, ba.iterations, ba.message or "solved")
+    report.update(ba_iterations=ba.iterations, ba_refine_focal=bool(ba.info.get("refine_focal", False)))
+    if not ba.converged:
+        return prior.cameras, {**report, "ba_decision": "failed", "ba_reason": ba.message}
+    accepted, reason, numbers = accept_ba(heldout, prior.cameras, ba.cameras, included, config.acceptance)
+    report.update(numbers)
+    log.info("BA %s: %s", "accepted" if accepted else "rejected, prior cameras kept", reason)
+    if not accepted:
+        log.warning("bundle adjustment rejected (%s); keeping the prior's cameras", reason)
+        return prior.cameras, {**report, "ba_decision": "rejected", "ba_reason": reason}
+    return ba.cameras, {**report, "ba_decision": "accepted", "ba_reason": reason}
+
+
+def _tracks(matches: Matches, mask: Tensor, view: Tensor, pixel: Tensor, config: SfMConfig) -> Tracks:
+    tracks = tracks_from_anchors(matches.warp, mask, view, pixel)
+    return chain_tracks(tracks, matches.warp, mask, config.chain_hops, config.chain_agree_px) if config.chain_hops \
+        else tracks
 
 
 def triangulate_views(views: Views, warp: Tensor, m_dlt: Tensor, included: list[int], cameras: Cameras,

@@ -72,3 +72,56 @@ def view_tracks(warp: Tensor, mask: Tensor, view: int) -> Tracks:
     """All tracks anchored in ``view`` at pixels with at least one other observation (the DLT set)."""
     pix = matched_pixels(mask, view)
     return tracks_from_anchors(warp, mask, torch.full((len(pix),), view, dtype=torch.long, device=pix.device), pix)
+
+
+def chain_tracks(tracks: Tracks, warp: Tensor, mask: Tensor, hops: int = 1, agree_px: float = 1.5) -> Tracks:
+    """Extend tracks to the views they reach through the views they are already seen in.
+
+    A track seen at p_k in view k is proposed at T[k, l](p_k) (bilinear) in every view l it is not
+    seen in where M[k, l] holds at p_k's nearest pixel. A view reached through several observed
+    views is accepted only when the proposals agree to ``agree_px`` (root mean square about their
+    mean, which is taken); one proposal is accepted as it is (two trusted links in a row). Direct
+    observations are never replaced. ``hops`` rounds reach views further along the chain.
+
+    Args:
+        tracks: M tracks over N views.
+        warp: (N, N, H, W, 2) dense warps; mask: (N, N, H, W) bool, the trusted matches.
+    Returns:
+        Tracks with the same anchors and more observations.
+    """
+    from ggpt.matching.cycle import sample_bilinear
+
+    n, _, h, w = mask.shape
+    pixels, visible = tracks.pixels.clone(), tracks.visible.clone()
+    for _ in range(hops):
+        total = torch.zeros_like(pixels, dtype=torch.float64)
+        square = torch.zeros(pixels.shape[:2], dtype=torch.float64)
+        count = torch.zeros(pixels.shape[:2], dtype=torch.long)
+        for k in range(n):
+            rows = torch.nonzero(visible[:, k], as_tuple=True)[0]
+            if len(rows) == 0:
+                continue
+            p = pixels[rows, k]
+            u = p[:, 0].round().long().clamp(0, w - 1)
+            v = p[:, 1].round().long().clamp(0, h - 1)
+            ok = mask[k, :, v, u].T & ~visible[rows]  # (m, N): trusted onward links to unseen views
+            ok[:, k] = False
+            if not bool(ok.any()):
+                continue
+            field = warp[k].permute(0, 1, 2, 3)  # (N, H, W, 2): T[k, l] for every l
+            cand, inside = sample_bilinear(field, p[None, :, None, :].expand(n, -1, -1, -1).contiguous())
+            cand, inside = cand[:, :, 0].permute(1, 0, 2).double(), inside[:, :, 0].T  # (m, N, 2), (m, N)
+            ok &= inside & torch.isfinite(cand).all(-1)
+            cand = torch.where(ok[..., None], cand, torch.zeros_like(cand))
+            total[rows] += cand
+            square[rows] += cand.square().sum(-1)
+            count[rows] += ok.long()
+        has = count > 0
+        mean = total / count.clamp_min(1)[..., None]
+        spread = (square / count.clamp_min(1) - mean.square().sum(-1)).clamp_min(0).sqrt()
+        new = has & (spread <= agree_px) & ~visible
+        if not bool(new.any()):
+            break
+        pixels = torch.where(new[..., None], mean.to(pixels.dtype), pixels)
+        visible = visible | new
+    return Tracks(pixels, visible, tracks.anchor_view, tracks.anchor_pixel)

@@ -1,0 +1,103 @@
+"""Whether bundle adjustment made the cameras better, judged on matches it never saw.
+
+BA's own cost falling says only that the optimiser moved: with two-view tracks, a free shared
+focal length and a narrow field of view the problem is near-degenerate, and BA started from the
+exact cameras drifted 4.6 degrees away at a lower cost. So the SfM stage holds out a sample of
+trusted tracks, triangulates each with the cameras under test (multi-view DLT) and measures how
+far the point reprojects from its observations. Cameras that agree with the images better make
+that error smaller; BA is accepted only when it makes the error clearly smaller than the prior's
+cameras do, overall and in no view much larger.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from ggpt.sfm.tracks import Tracks
+from ggpt.sfm.triangulation import reprojection_errors, triangulate_dlt
+from ggpt.types import Cameras
+
+
+@dataclass
+class AcceptanceConfig:
+    """When BA's cameras replace the prior's."""
+
+    min_tracks: int = 20  # held-out tracks needed to judge at all (fewer: BA is not accepted)
+    min_gain: float = 0.1  # the median held-out error must fall by at least this fraction
+    view_ratio: float = 2.0  # ... and no view's median error may grow beyond ratio x prior + slack
+    view_slack_px: float = 1.0
+
+
+@dataclass
+class HeldOutError:
+    """Reprojection error of held-out tracks under one set of cameras.
+
+    Attributes:
+        per_track: (M,) mean reprojection error (px) of each usable track (NaN if it failed).
+        per_view: (N,) median error of the observations in each view (NaN where none).
+    """
+
+    per_track: Tensor
+    per_view: Tensor
+
+    @property
+    def median(self) -> float:
+        ok = torch.isfinite(self.per_track)
+        return float(self.per_track[ok].median()) if bool(ok.any()) else float("nan")
+
+
+def held_out_error(tracks: Tracks, cameras: Cameras, views: list[int]) -> HeldOutError:
+    """Triangulate every held-out track with ``cameras`` (observations in ``views`` only) and reproject.
+
+    Returns:
+        HeldOutError; tracks with fewer than two observations in ``views``, or behind a camera, are NaN.
+    """
+    n = len(cameras)
+    include = torch.zeros(n, dtype=torch.bool)
+    include[views] = True
+    vis = tracks.visible & include[None]
+    pix = tracks.pixels.double()
+    proj = cameras.proj.double()
+    X = triangulate_dlt(pix, vis, proj, dtype=torch.float64)
+    finite = torch.isfinite(X).all(1) & (vis.sum(1) >= 2)
+    err, z = reprojection_errors(torch.where(finite[:, None], X, torch.zeros_like(X)), pix, vis, proj)
+    good = finite & ((z > 0) | ~vis).all(1)
+    per_track = torch.where(good, err.sum(1) / vis.sum(1).clamp_min(1), torch.full_like(err[:, 0], float("nan")))
+    per_view = torch.full((n,), float("nan"), dtype=torch.float64)
+    for v in views:
+        obs = good & vis[:, v]
+        if bool(obs.any()):
+            per_view[v] = err[obs, v].median()
+    return HeldOutError(per_track, per_view)
+
+
+def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int],
+              config: AcceptanceConfig = AcceptanceConfig()) -> tuple[bool, str, dict[str, float]]:
+    """Compare the held-out error of the prior's and BA's cameras on the same tracks.
+
+    Returns:
+        accepted, a one-line reason, and the numbers behind it (``heldout_prior_px``,
+        ``heldout_ba_px``, ``heldout_tracks``, ``worst_view``, ``worst_view_prior_px``, ``worst_view_ba_px``).
+    """
+    before, after = held_out_error(tracks, prior, views), held_out_error(tracks, adjusted, views)
+    both = torch.isfinite(before.per_track) & torch.isfinite(after.per_track)
+    info: dict[str, float] = {"heldout_tracks": float(both.sum())}
+    if int(both.sum()) < config.min_tracks:
+        return False, f"only {int(both.sum())} held-out tracks to judge BA by (need {config.min_tracks})", info
+    e0, e1 = float(before.per_track[both].median()), float(after.per_track[both].median())
+    info.update(heldout_prior_px=e0, heldout_ba_px=e1)
+    if not e1 <= (1.0 - config.min_gain) * e0:
+        return False, (f"held-out reprojection error {e0:.3g} px -> {e1:.3g} px: not {config.min_gain:.0%} "
+                       "better than the prior's cameras"), info
+    limit = config.view_ratio * before.per_view + config.view_slack_px
+    worse = torch.nan_to_num(after.per_view - limit, nan=-1.0)
+    v = int(worse.argmax())
+    info.update(worst_view=float(v), worst_view_prior_px=float(before.per_view[v]),
+                worst_view_ba_px=float(after.per_view[v]))
+    if float(worse[v]) > 0:
+        return False, (f"view {v}: held-out error {float(before.per_view[v]):.3g} px -> "
+                       f"{float(after.per_view[v]):.3g} px"), info
+    return True, f"held-out reprojection error {e0:.3g} px -> {e1:.3g} px", info
