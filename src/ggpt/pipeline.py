@@ -18,9 +18,17 @@ from ggpt.io.ply import write_ply
 from ggpt.matching import MatchConfig, match_views
 from ggpt.refine.api import refine
 from ggpt.sfm import SfMConfig, run_sfm
-from ggpt.types import Prior, Reconstruction, SfMResult, Views
+from ggpt.types import Cameras, Matches, Prior, Reconstruction, SfMResult, Views
 
 log = logging.getLogger(__name__)
+
+
+@dataclass
+class GroundingConfig:
+    """When matching is run again from BA's cameras (see ``ground``)."""
+
+    max_rounds: int = 2
+    rematch_px: float = 2.0  # held-out error of the starting cameras above which matching starts again
 
 
 @dataclass
@@ -31,6 +39,71 @@ class PipelineConfig:
     sfm: SfMConfig = field(default_factory=SfMConfig)
     refine: str = "baseline"  # "prior", "baseline" or "ggpt"
     checkpoint: str | None = None  # GGPT weights for refine == "ggpt"
+    grounding: GroundingConfig = field(default_factory=GroundingConfig)
+
+
+@dataclass
+class Grounding:
+    """Matches and the SfM result of the last accepted round, and what each round did."""
+
+    matches: Matches
+    sfm: SfMResult
+    rounds: list[dict]
+    timings: dict[str, float]
+
+
+def ground(views: Views, prior: Prior, match: MatchConfig | None = None, sfm: SfMConfig | None = None,
+           config: GroundingConfig | None = None) -> Grounding:
+    """Dense matching and SfM, repeated from BA's cameras while they were far from where they started.
+
+    The dense flows start from the prior's warps and only find matches within a few pixels of
+    them; a prior's pixel error grows with the focal length (1.5 degrees is about 10 px at a 65
+    degree field of view, 30-70 px at 15-30), so at narrow fields of view few matches survive.
+    Those few are right, and BA on them, once the held-out test accepts it, gives better cameras.
+    When the starting cameras were more than ``rematch_px`` off on held-out tracks, the prior's
+    depth maps are put on BA's cameras and matching starts again from there. A round whose BA is
+    not accepted ends the loop; the last accepted round's matches and cameras are kept.
+
+    Returns:
+        Grounding; ``timings`` has ``time_matching_s`` and ``time_sfm_s`` summed over the rounds
+        and ``grounding_rounds``; ``sfm.ba_report`` is the last round's and ``ba_converged`` says
+        whether any round's BA was accepted.
+    """
+    match, sfm, config = match or MatchConfig(), sfm or SfMConfig(), config or GroundingConfig()
+    start, rounds, best = prior, [], None
+    timings = {"time_matching_s": 0.0, "time_sfm_s": 0.0}
+    for r in range(config.max_rounds):
+        t0 = time.perf_counter()
+        matches = match_views(views, start, match)
+        t1 = time.perf_counter()
+        res = run_sfm(views, start, matches, sfm)
+        timings["time_matching_s"] += t1 - t0
+        timings["time_sfm_s"] += time.perf_counter() - t1
+        rep = res.ba_report
+        rounds.append({"round": r, "ba_decision": rep.get("ba_decision"), "ba_reason": rep.get("ba_reason"),
+                       "heldout_start_px": rep.get("heldout_prior_px"), "heldout_ba_px": rep.get("heldout_ba_px")})
+        if best is None or res.ba_converged:
+            best = (matches, res)
+        if not res.ba_converged or not rep.get("heldout_prior_px", 0.0) > config.rematch_px:
+            break
+        log.info("grounding: BA moved the cameras %.3g px -> %.3g px on held-out tracks; matching again from them",
+                 rep["heldout_prior_px"], rep["heldout_ba_px"])
+        start = reposed(prior, res.cameras)
+    matches, res = best
+    res.ba_converged = any(x["ba_decision"] == "accepted" for x in rounds)
+    res.ba_report = {**res.ba_report, "grounding_rounds": rounds}
+    timings["grounding_rounds"] = len(rounds)
+    return Grounding(matches, res, rounds, timings)
+
+
+def reposed(prior: Prior, cameras: Cameras) -> Prior:
+    """The prior's depth maps (depth of each point in its own view) unprojected with other cameras."""
+    from ggpt.geometry.camera import depth_to_world, transform_points
+
+    n, h, w, _ = prior.points.shape
+    depth = transform_points(prior.cameras.extrinsics, prior.points.reshape(n, -1, 3))[..., 2].reshape(n, h, w)
+    return Prior(depth_to_world(depth, cameras.extrinsics, cameras.intrinsics), prior.conf, cameras,
+                 source=prior.source)
 
 
 @dataclass
@@ -54,12 +127,10 @@ def reconstruct(views: Views, prior: Prior, config: PipelineConfig | None = None
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     log.info("matching %d views (%s)", len(views), config.match.matcher)
-    matches = match_views(views, prior, config.match)
-    timings["time_matching_s"] = time.perf_counter() - t0
-    t1 = time.perf_counter()
-    sfm = run_sfm(views, prior, matches, config.sfm)
-    del matches
-    timings["time_sfm_s"] = time.perf_counter() - t1
+    grounding = ground(views, prior, config.match, config.sfm, config.grounding)
+    sfm = grounding.sfm
+    del grounding.matches
+    timings.update(grounding.timings)
     log.info("SfM: %d points, BA %s", len(sfm.points), "converged" if sfm.ba_converged else "kept the prior's cameras")
     t2 = time.perf_counter()
     rec = refine(prior, sfm, method=config.refine, checkpoint=config.checkpoint, colors=views.images)

@@ -210,8 +210,7 @@ def run_bench(args) -> int:
 def bench_scenes(root: str | Path, config, width: int = 518) -> dict[str, dict[str, float]]:
     """run_sfm on ``root`` or every scene folder under it (prior.npz and ground truth required), with the matcher."""
     from ggpt.io.scene import list_scene_dirs, read_scene
-    from ggpt.matching import match_views
-    from ggpt.sfm.pipeline import run_sfm
+    from ggpt.pipeline import ground
 
     rows = {}
     for path in list_scene_dirs(root):
@@ -219,21 +218,19 @@ def bench_scenes(root: str | Path, config, width: int = 518) -> dict[str, dict[s
         if scene.prior is None or scene.gt is None:
             log.warning("%s: no prior.npz or no ground truth; skipped", path)
             continue
-        t0 = time.perf_counter()
-        matches = match_views(scene.views, scene.prior)
-        t_match = time.perf_counter() - t0
-        res = run_sfm(scene.views, scene.prior, matches, config)
+        g = ground(scene.views, scene.prior, sfm=config)
+        matches, res, t_match = g.matches, g.sfm, g.timings["time_matching_s"]
         rep = res.ba_report
         row = {"time_match_s": t_match, **res.timings, "ba_converged": float(res.ba_converged),
                "ba_accepted": float(res.ba_converged), "ba_decision": rep.get("ba_decision"),
                "ba_reason": rep.get("ba_reason"), "ba_obs_per_track": rep.get("ba_obs_per_track"),
-               "ba_tracks": rep.get("ba_tracks"), "ba_weak_views": len(rep.get("ba_weak_views", [])),
+               "ba_tracks": rep.get("ba_tracks"), "grounding_rounds": g.timings["grounding_rounds"], "ba_weak_views": len(rep.get("ba_weak_views", [])),
                "ba_heldout_prior_px": rep.get("heldout_prior_px"), "ba_heldout_px": rep.get("heldout_ba_px"),
                "num_points": len(res.points), "xs_obs_per_point": len(res.obs_point) / max(len(res.points), 1),
                "guided_fraction": float(res.guidance_mask.float().mean()), **pair_counts(matches, config)}
         row.update({f"prior_{k}": v for k, v in camera_errors(scene.prior.cameras, scene.gt.cameras).items()})
         row.update({f"ba_{k}": v for k, v in camera_errors(res.cameras, scene.gt.cameras).items()})
-        row.update(issue_metrics(scene, matches, res, t_match))
+        row.update(issue_metrics(scene, matches, res, t_match, g.timings["time_sfm_s"]))
         rows[path.name] = row
     if rows:
         rows["mean"] = mean_row(list(rows.values()))
@@ -263,7 +260,7 @@ def pair_counts(matches, config, min_matches: int = 100) -> dict[str, int]:
             f"pairs_{min_matches}_dlt": int((m_dlt.sum((2, 3)) >= min_matches).sum())}
 
 
-def issue_metrics(scene, matches, res, time_matching_s: float) -> dict[str, float]:
+def issue_metrics(scene, matches, res, time_matching_s: float, time_sfm_s: float | None = None) -> dict[str, float]:
     """The stage's headline numbers (percent or seconds) for one scene.
 
     ``xs_accuracy_1cm``: share of the pixels linked to X_s whose X_s point lies within 1 cm of the
@@ -286,7 +283,7 @@ def issue_metrics(scene, matches, res, time_matching_s: float) -> dict[str, floa
     out.update({f"{k}_ba": v for k, v in pose_auc(res.cameras, gt.cameras, (1, 5)).items()})
     out["xs_pixel_coverage"] = float(res.guidance_mask.float().mean() * 100)
     out["time_matching_s"] = time_matching_s
-    out["time_total_s"] = time_matching_s + res.timings.get("time_total_s", 0.0)
+    out["time_total_s"] = time_matching_s + (res.timings.get("time_total_s", 0.0) if time_sfm_s is None else time_sfm_s)
     if not has_depth:  # no ground-truth depth: what needs it is not measured (n/a), never 0
         return {**out, **na}
     linked = res.guidance_mask & gt.valid

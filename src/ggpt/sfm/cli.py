@@ -41,26 +41,26 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ggpt.io.scene import read_scene
-    from ggpt.matching import MatchConfig, match_views
+    from ggpt.matching import MatchConfig
+    from ggpt.pipeline import ground
     from ggpt.sfm.anchors import AnchorConfig
     from ggpt.sfm.bundle_adjustment import BAConfig
-    from ggpt.sfm.pipeline import SfMConfig, run_sfm
+    from ggpt.sfm.pipeline import SfMConfig
 
     scene = read_scene(args.scene, target_width=args.width)
     if scene.prior is None:
         raise ValidationError(f"scene {args.scene}: no prior.npz; run a prior first (SfM starts from its cameras)")
-    t0 = time.perf_counter()
-    matches = match_views(scene.views, scene.prior, MatchConfig(matcher=args.matcher, second=args.second))
-    t_match = time.perf_counter() - t0
     config = SfMConfig(anchors=AnchorConfig(per_view=args.anchors, saliency=args.saliency),
                        ba=BAConfig(camera_model=args.camera_model, shared_camera=not args.per_view_cameras),
                        run_ba=not args.no_ba)
-    res = run_sfm(scene.views, scene.prior, matches, config)
-    total = t_match + res.timings["time_total_s"]  # matching + BA + DLT + guidance, like ``ggpt bench sfm``
+    g = ground(scene.views, scene.prior, MatchConfig(matcher=args.matcher, second=args.second), config)
+    res, t_match = g.sfm, g.timings["time_matching_s"]
+    total = t_match + g.timings["time_sfm_s"]  # matching + BA + DLT + guidance, like ``ggpt bench sfm``
     write_sfm(args.out, res, scene.views.names, scene.views.original_sizes, args.colmap_max_points,
-              {"time_match_s": t_match, "time_sfm_s": res.timings["time_total_s"], "time_total_s": total})
+              {"time_match_s": t_match, "time_sfm_s": g.timings["time_sfm_s"], "time_total_s": total,
+               "grounding_rounds": g.timings["grounding_rounds"]})
     log.info("ggpt sfm: %d points, BA %s, %.1f s (matching %.1f s); wrote %s", len(res.points),
-             "converged" if res.ba_converged else "failed (prior cameras kept)", total, t_match, args.out)
+             "accepted" if res.ba_converged else "not accepted (prior cameras kept)", total, t_match, args.out)
     return 0
 
 
