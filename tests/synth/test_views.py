@@ -78,3 +78,16 @@ def test_ring_radius_against_a_sphere():
     K = np.array([[100.0, 0, 49.5], [0, 100.0, 39.5], [0, 0, 1]])
     r = ring_radius(v, np.zeros(3), np.array([0.0, 1.0]), K, 100, 80, 0.5)
     assert r == pytest.approx(2 * 100 / (0.5 * 100), rel=1e-3)  # 2 m spans 50 px at r = 4 m
+
+
+def test_fit_object_stands_back_at_a_narrow_field_of_view():
+    world = make_world("object", 2)
+    r = Renderer(world)
+    cfg = ViewSampling(width=64, height=48, probe_width=48, fov_deg=(15.0, 16.0), fit_object=True)
+    cams = sample_cameras(world, r, 6, np.random.default_rng(2), cfg)
+    dist = np.linalg.norm(cams.centers.numpy() - world.meta["center"], axis=1)
+    assert dist.min() > 3.5 * world.meta["radius"][0]  # about 4.6 x farther than at 65 degrees
+    depths = torch.stack([torch.from_numpy(r.depth(cams.extrinsics[i].numpy(), cams.intrinsics[i].numpy(), 64, 48))
+                          for i in range(len(cams))])
+    assert ((depths > 0).float().mean((1, 2)) >= world.meta["min_valid"] * 0.8).all()
+    assert is_connected(covisibility(depths, cams) > 0.1)

@@ -95,7 +95,12 @@ def look_at(center: np.ndarray, target: np.ndarray, roll: float = 0.0, up=(0.0, 
 
 
 class _Probe:
-    def __init__(self, renderer: Renderer, K: np.ndarray, cfg: ViewSampling):
+    """Low-resolution depth of candidate views and their overlap; ``rel_tol`` is the occlusion test's
+    depth tolerance (``gt_correspondences``), made tighter for far cameras so that the back of a
+    distant object does not count as seen."""
+
+    def __init__(self, renderer: Renderer, K: np.ndarray, cfg: ViewSampling, rel_tol: float = 0.02):
+        self.rel_tol = rel_tol
         self.r = renderer
         self.w = min(cfg.probe_width, cfg.width)
         self.s = self.w / cfg.width
@@ -109,7 +114,8 @@ class _Probe:
 
     def overlap(self, d_a, E_a, d_b, E_b) -> float:
         _, cov = gt_correspondences(d_a, d_b, (torch.tensor(E_a, dtype=torch.float32), torch.tensor(self.K, dtype=torch.float32)),
-                                    (torch.tensor(E_b, dtype=torch.float32), torch.tensor(self.K, dtype=torch.float32)))
+                                    (torch.tensor(E_b, dtype=torch.float32), torch.tensor(self.K, dtype=torch.float32)),
+                                    rel_tol=self.rel_tol)
         return float(cov.float().sum() / (d_a > 0).sum().clamp_min(1))
 
 
@@ -174,7 +180,7 @@ def sample_cameras(world: World, renderer: Renderer, n: int, rng: np.random.Gene
         world = replace(world, free_box=np.array([c - 3 * scale * ext, c + 3 * scale * ext], np.float32),
                         meta={**meta, "max_median_depth": meta["max_median_depth"] * scale})
         meta = world.meta
-    probe = _Probe(renderer, K, cfg)
+    probe = _Probe(renderer, K, cfg, rel_tol=0.02 / scale)
     accepted: list[tuple[np.ndarray, torch.Tensor]] = []
     tries = 0
     while len(accepted) < n:
