@@ -28,7 +28,7 @@ class AcceptanceConfig:
     min_tracks: int = 20  # held-out tracks needed to judge at all (fewer: BA is not accepted)
     min_gain: float = 0.1  # the median held-out error must fall by at least this fraction
     view_ratio: float = 2.0  # ... and no view's median error may grow beyond ratio x prior + slack
-    view_slack_px: float = 1.0
+    view_slack_px: float = 0.5
 
 
 @dataclass
@@ -37,7 +37,8 @@ class HeldOutError:
 
     Attributes:
         per_track: (M,) mean reprojection error (px) of each usable track (NaN if it failed).
-        per_view: (N,) median error of the observations in each view (NaN where none).
+        per_view: (N,) median error of the observations in each view, each point triangulated from
+            its other views (NaN where no track has two others).
     """
 
     per_track: Tensor
@@ -67,10 +68,20 @@ def held_out_error(tracks: Tracks, cameras: Cameras, views: list[int]) -> HeldOu
     good = finite & ((z > 0) | ~vis).all(1)
     per_track = torch.where(good, err.sum(1) / vis.sum(1).clamp_min(1), torch.full_like(err[:, 0], float("nan")))
     per_view = torch.full((n,), float("nan"), dtype=torch.float64)
-    for v in views:
-        obs = good & vis[:, v]
-        if bool(obs.any()):
-            per_view[v] = err[obs, v].median()
+    for v in views:  # leave view v out of the triangulation, so that a misplaced view shows its whole error
+        others = vis.clone()
+        others[:, v] = False
+        rows = vis[:, v] & (others.sum(1) >= 2)
+        if not bool(rows.any()):
+            continue
+        Xv = triangulate_dlt(pix[rows], others[rows], proj, dtype=torch.float64)
+        ok = torch.isfinite(Xv).all(1)
+        if not bool(ok.any()):
+            continue
+        e, zv = reprojection_errors(Xv[ok], pix[rows][ok], vis[rows][ok], proj)
+        front = ((zv > 0) | ~vis[rows][ok]).all(1)
+        if bool(front.any()):
+            per_view[v] = e[front, v].median()
     return HeldOutError(per_track, per_view)
 
 

@@ -1,0 +1,127 @@
+import numpy as np
+import torch
+
+from ggpt.sfm.acceptance import AcceptanceConfig, accept_ba, held_out_error
+from ggpt.sfm.anchors import AnchorConfig, held_out_pixels, saliency, select_anchors
+from ggpt.sfm.bench import camera_errors
+from ggpt.sfm.bundle_adjustment import BAConfig, bundle_adjust
+from ggpt.sfm.masks import match_masks
+from ggpt.sfm.synthetic import box_cameras, box_room, perturb_cameras
+from ggpt.sfm.tracks import Tracks, tracks_from_anchors
+from ggpt.sfm.triangulation import triangulate_dlt
+
+
+def _slow_held_out(tracks: Tracks, cameras, views):
+    """Per track, one at a time: DLT of its observations in ``views``, mean reprojection error by hand."""
+    P = cameras.proj.double().numpy()
+    out = []
+    for j in range(len(tracks)):
+        obs = [v for v in views if bool(tracks.visible[j, v])]
+        if len(obs) < 2:
+            out.append(np.nan)
+            continue
+        pix = tracks.pixels[j, obs].double()
+        X = triangulate_dlt(pix[None], torch.ones(1, len(obs), dtype=torch.bool), cameras.proj[obs].double(),
+                            dtype=torch.float64)[0].numpy()
+        errs = []
+        for v in obs:
+            p = P[v] @ np.append(X, 1.0)
+            errs.append(np.nan if p[2] <= 0 else np.linalg.norm(p[:2] / p[2] - tracks.pixels[j, v].double().numpy()))
+        out.append(np.mean(errs))
+    return np.array(out)
+
+
+def _tracks(room, per_view=64, seed=0):
+    m_ba, _ = match_masks(room.matches)
+    eligible = m_ba.any(1)
+    av, ap = select_anchors(saliency(room.views.gray()), eligible, AnchorConfig(per_view=per_view))
+    hv, hp = held_out_pixels(eligible, av, ap, per_view, seed)
+    return tracks_from_anchors(room.matches.warp, m_ba, av, ap), tracks_from_anchors(room.matches.warp, m_ba, hv, hp), \
+        room.points[av, ap[:, 1], ap[:, 0]]
+
+
+def test_held_out_error_matches_per_track_least_squares():
+    room = box_room(4, 64, 48, noise_px=0.5)
+    _, heldout, _ = _tracks(room)
+    cams = perturb_cameras(room.cameras, rot_deg=0.5, trans=0.02)
+    fast = held_out_error(heldout, cams, [0, 1, 2, 3]).per_track.numpy()
+    slow = _slow_held_out(heldout, cams, [0, 1, 2, 3])
+    assert np.isfinite(fast).sum() > 50
+    both = np.isfinite(fast) & np.isfinite(slow)
+    assert both.sum() >= 0.95 * np.isfinite(slow).sum()
+    np.testing.assert_allclose(fast[both], slow[both], rtol=1e-6, atol=1e-6)
+
+
+def test_held_out_pixels_avoid_the_anchors_and_are_eligible():
+    room = box_room(3, 64, 48)
+    m_ba, _ = match_masks(room.matches)
+    eligible = m_ba.any(1)
+    av, ap = select_anchors(saliency(room.views.gray()), eligible, AnchorConfig(per_view=100))
+    hv, hp = held_out_pixels(eligible, av, ap, 50)
+    assert len(hv) == 150
+    assert eligible[hv, hp[:, 1], hp[:, 0]].all()
+    anchors = set(zip(av.tolist(), ap[:, 0].tolist(), ap[:, 1].tolist()))
+    assert not anchors & set(zip(hv.tolist(), hp[:, 0].tolist(), hp[:, 1].tolist()))
+
+
+def test_perturbed_cameras_are_accepted_and_exact_ones_are_not_replaced():
+    room = box_room(4, 96, 72, noise_px=0.3)
+    tracks, heldout, points = _tracks(room, 128)
+    views = [0, 1, 2, 3]
+    prior = perturb_cameras(room.cameras, rot_deg=1.0, trans=0.05)
+    ba = bundle_adjust(prior, points, tracks, views)
+    ok, reason, info = accept_ba(heldout, prior, ba.cameras, views)
+    assert ok and info["heldout_ba_px"] < 0.5 * info["heldout_prior_px"], reason
+    # the exact cameras: nothing BA does can be 10 % better on held-out tracks with 0.3 px noise
+    ba = bundle_adjust(room.cameras, points, tracks, views)
+    ok, reason, _ = accept_ba(heldout, room.cameras, ba.cameras, views)
+    assert not ok and "not 10% better" in reason
+
+
+def test_a_view_made_much_worse_is_rejected_even_if_the_median_improves():
+    room = box_room(6, 96, 72, noise_px=0.2)
+    _, heldout, _ = _tracks(room, 128)
+    views = list(range(6))
+    prior = perturb_cameras(room.cameras, rot_deg=1.0, trans=0.05)
+    bad = perturb_cameras(room.cameras, rot_deg=0.0, trans=0.0)  # exact, but for view 5
+    bad.extrinsics[5] = perturb_cameras(room.cameras.subset([5]), rot_deg=3.0, trans=0.0, seed=7).extrinsics[0]
+    ok, reason, info = accept_ba(heldout, prior, bad, views, AcceptanceConfig(min_gain=0.1))
+    assert info["heldout_prior_px"] > 1.1 * info["heldout_ba_px"]  # the median alone would accept it
+    assert not ok and reason.startswith("view 5"), reason
+
+
+def test_near_degenerate_ba_improves_held_out_error_or_keeps_the_prior():
+    """Two-view tracks, a narrow field of view (~15 deg) and a free focal length: BA is near-degenerate.
+
+    Started from the exact cameras, it must not be accepted unless the held-out matches say it is better,
+    and whatever it decides, the cameras used stay within a fraction of a degree of the truth.
+    """
+    w, h = 96, 72
+    cams = box_cameras(4, w, h, focal=w / 2 / np.tan(np.deg2rad(7.5)), spread=0.3, seed=3)
+    room = box_room(cameras=cams, noise_px=0.3)
+    m_ba, _ = match_masks(room.matches)
+    eligible = m_ba.any(1)
+    av, ap = select_anchors(saliency(room.views.gray()), eligible, AnchorConfig(per_view=128))
+    tracks = tracks_from_anchors(room.matches.warp, m_ba, av, ap)
+    # keep one other observation per track: two-view tracks
+    g = torch.Generator().manual_seed(0)
+    vis = tracks.visible.clone()
+    for j in range(len(vis)):
+        others = [k for k in torch.nonzero(vis[j]).flatten().tolist() if k != int(av[j])]
+        keep = others[int(torch.randint(len(others), (1,), generator=g))] if others else None
+        vis[j] = False
+        vis[j, av[j]] = True
+        if keep is not None:
+            vis[j, keep] = True
+    tracks = Tracks(tracks.pixels, vis, tracks.anchor_view, tracks.anchor_pixel)
+    hv, hp = held_out_pixels(eligible, av, ap, 64)
+    heldout = tracks_from_anchors(room.matches.warp, m_ba, hv, hp)
+    views = list(range(4))
+    ba = bundle_adjust(cams, room.points[av, ap[:, 1], ap[:, 0]], tracks, views, BAConfig(focal_min_fov_deg=0.0))
+    ok, reason, info = accept_ba(heldout, cams, ba.cameras, views)
+    used = ba.cameras if ok else cams
+    if ok:
+        assert info["heldout_ba_px"] <= 0.9 * info["heldout_prior_px"]
+    else:
+        assert used is cams
+    assert camera_errors(used, room.cameras)["rel_rot_deg"] < 0.5
