@@ -1,6 +1,6 @@
 import torch
 
-from ggpt.sfm.tracks import matched_pixels, tracks_from_anchors, view_tracks
+from ggpt.sfm.tracks import chain_tracks, matched_pixels, tracks_from_anchors, view_tracks
 
 
 def test_tracks_match_a_loop():
@@ -32,3 +32,58 @@ def test_view_tracks_cover_every_matched_pixel():
     assert (tr.anchor_view == 1).all()
     assert sorted(tr.num_views.tolist()) == [2, 3]
     assert len(matched_pixels(mask, 1, min_other_views=2)) == 1
+
+
+def _slow_chain(tracks, warp, mask, agree_px):
+    """One hop, one track and one view at a time: proposals T[k, l](p_k) through every observed view k."""
+    from ggpt.matching.cycle import sample_bilinear
+
+    n, _, h, w = mask.shape
+    pixels, visible = tracks.pixels.clone(), tracks.visible.clone()
+    for j in range(len(tracks)):
+        for l in range(n):
+            if tracks.visible[j, l]:
+                continue
+            props = []
+            for k in range(n):
+                if k == l or not tracks.visible[j, k]:
+                    continue
+                p = tracks.pixels[j, k]
+                u, v = int(p[0].round().clamp(0, w - 1)), int(p[1].round().clamp(0, h - 1))
+                if not mask[k, l, v, u]:
+                    continue
+                val, inside = sample_bilinear(warp[k, l][None], p.reshape(1, 1, 1, 2))
+                if inside.item() and torch.isfinite(val).all():
+                    props.append(val.reshape(2).double())
+            if props:
+                P = torch.stack(props)
+                spread = (P - P.mean(0)).square().sum(1).mean().sqrt()
+                if spread <= agree_px:
+                    pixels[j, l] = P.mean(0).float()
+                    visible[j, l] = True
+    return pixels, visible
+
+
+def test_chained_tracks_agree_with_a_per_track_twin_and_stay_exact():
+    from ggpt.sfm.masks import match_masks
+    from ggpt.sfm.synthetic import box_room
+
+    room = box_room(5, 48, 36, spread=1.2)
+    _, m = match_masks(room.matches)
+    # cut the direct links 0 <-> 3 and 0 <-> 4: tracks anchored in 0 must reach 3 and 4 through 1 and 2
+    m[0, 3:] = False
+    m[3:, 0] = False
+    g = torch.Generator().manual_seed(0)
+    pix = torch.stack([torch.randint(0, 48, (300,), generator=g), torch.randint(0, 36, (300,), generator=g)], 1)
+    tracks = tracks_from_anchors(room.matches.warp, m, torch.zeros(300, dtype=torch.long), pix)
+    chained = chain_tracks(tracks, room.matches.warp, m, hops=1, agree_px=1.5)
+    slow_pix, slow_vis = _slow_chain(tracks, room.matches.warp, m, 1.5)
+    assert torch.equal(chained.visible, slow_vis)
+    assert torch.allclose(chained.pixels[slow_vis], slow_pix[slow_vis], atol=1e-4)
+    gained = chained.visible[:, 3:] & ~tracks.visible[:, 3:]
+    assert gained.sum() > 50 and chained.num_views.float().mean() > tracks.num_views.float().mean()
+    # exact matches chain to exact observations: the chained pixel is the projection of the anchor's point
+    truth = room.matches.warp[0, :, pix[:, 1], pix[:, 0]].permute(1, 0, 2)  # uncut exact warps 0 -> k
+    full = truth[:, 3:][gained]
+    err = (chained.pixels[:, 3:][gained] - full).norm(dim=-1)
+    assert err.median() < 0.01 and err.max() < 0.25  # bilinear lookups mix two walls near a corner

@@ -123,7 +123,7 @@ def _match_all(views: Views, prior: Prior | None, names: list[str], config: Matc
                                           f"for views {i} -> {k}; expected {(h, w, 2)}")
                 warp[i, k] = pair.warp.float().cpu()
                 certainty[i, k] = pair.certainty.float().cpu().clamp(0.0, 1.0)
-    if starts is not None:
+    if starts is not None and starts.features is not None:
         log.info("matching: %s", starts.summary())
     out = []
     for matcher, warp, certainty in zip(matchers, warps, certainties):
