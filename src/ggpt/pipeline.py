@@ -44,7 +44,7 @@ class PipelineConfig:
 
 @dataclass
 class Grounding:
-    """Matches and the SfM result of the last accepted round, and what each round did."""
+    """Matches and the SfM result of the last round, and what each round did."""
 
     matches: Matches
     sfm: SfMResult
@@ -62,7 +62,8 @@ def ground(views: Views, prior: Prior, match: MatchConfig | None = None, sfm: Sf
     Those few are right, and BA on them, once the held-out test accepts it, gives better cameras.
     When the starting cameras were more than ``rematch_px`` off on held-out tracks, the prior's
     depth maps are put on BA's cameras and matching starts again from there. A round whose BA is
-    not accepted ends the loop; the last accepted round's matches and cameras are kept.
+    not accepted ends the loop and keeps its starting (the last accepted) cameras, with its own
+    matches and X_s, which started closer than the round before.
 
     Returns:
         Grounding; ``timings`` has ``time_matching_s`` and ``time_sfm_s`` summed over the rounds
@@ -70,7 +71,7 @@ def ground(views: Views, prior: Prior, match: MatchConfig | None = None, sfm: Sf
         whether any round's BA was accepted.
     """
     match, sfm, config = match or MatchConfig(), sfm or SfMConfig(), config or GroundingConfig()
-    start, rounds, best = prior, [], None
+    start, rounds = prior, []
     timings = {"time_matching_s": 0.0, "time_sfm_s": 0.0}
     for r in range(config.max_rounds):
         t0 = time.perf_counter()
@@ -82,14 +83,13 @@ def ground(views: Views, prior: Prior, match: MatchConfig | None = None, sfm: Sf
         rep = res.ba_report
         rounds.append({"round": r, "ba_decision": rep.get("ba_decision"), "ba_reason": rep.get("ba_reason"),
                        "heldout_start_px": rep.get("heldout_prior_px"), "heldout_ba_px": rep.get("heldout_ba_px")})
-        if best is None or res.ba_converged:
-            best = (matches, res)
+        latest = (matches, res)  # a later round starts from accepted cameras and keeps them if its BA is not
         if not res.ba_converged or not rep.get("heldout_prior_px", 0.0) > config.rematch_px:
             break
         log.info("grounding: BA moved the cameras %.3g px -> %.3g px on held-out tracks; matching again from them",
                  rep["heldout_prior_px"], rep["heldout_ba_px"])
         start = reposed(prior, res.cameras)
-    matches, res = best
+    matches, res = latest
     res.ba_converged = any(x["ba_decision"] == "accepted" for x in rounds)
     res.ba_report = {**res.ba_report, "grounding_rounds": rounds}
     timings["grounding_rounds"] = len(rounds)
