@@ -22,6 +22,10 @@ def test_ggpt_sfm_writes_ply_colmap_guidance_and_timings(tmp_path):
     assert summary["num_points"] > 1000 and summary["colmap_points"] == 500
     assert {"time_match_s", "time_ba_s", "time_dlt_s"} <= set(summary)
     assert summary["time_total_s"] == summary["time_match_s"] + summary["time_sfm_s"]  # the whole stage
+    # BA's decision and its reason are recorded, and ba_converged means "accepted by the held-out test"
+    assert summary["ba"]["ba_decision"] in ("accepted", "rejected", "failed") and summary["ba"]["ba_reason"]
+    assert summary["ba_converged"] == (summary["ba"]["ba_decision"] == "accepted" or any(
+        r["ba_decision"] == "accepted" for r in summary["ba"]["grounding_rounds"]))
     ply = read_ply(out / "sfm_points.ply")
     assert len(ply["x"]) == summary["num_points"] and "red" in ply
     g = np.load(out / "guidance.npz")

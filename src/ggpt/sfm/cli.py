@@ -87,7 +87,8 @@ def write_sfm(out: Path, res: SfMResult, names: list[str], sizes: list[tuple[int
                         obs_pixel=res.obs_pixel.numpy(), guidance=res.guidance.numpy(),
                         guidance_mask=res.guidance_mask.numpy(), extrinsics=res.cameras.extrinsics.numpy(),
                         intrinsics=res.cameras.intrinsics.numpy())
-    summary = {**res.timings, **(extra or {}), "ba_converged": res.ba_converged, "excluded_views": res.excluded_views,
+    summary = {**res.timings, **(extra or {}), "ba_converged": res.ba_converged, "ba": res.ba_report,
+               "excluded_views": res.excluded_views,
                "num_points": len(res.points), "num_observations": len(res.obs_point),
                "colmap_points": len(keep), "guided_fraction": float(res.guidance_mask.float().mean())}
     (out / "sfm.json").write_text(json.dumps(summary, indent=2))
