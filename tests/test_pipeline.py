@@ -24,23 +24,6 @@ def test_pipeline_on_the_sample_improves_the_prior_and_writes_outputs(tmp_path):
     assert (paths["colmap"] / "images.bin").exists()
 
 
-def test_reposed_prior_puts_each_views_depth_map_on_the_new_cameras():
-    from ggpt.geometry.camera import depth_to_world, transform_points
-    from ggpt.pipeline import reposed
-    from ggpt.sfm.synthetic import box_room, perturb_cameras
-    from ggpt.types import Prior
-
-    room = box_room(3, 32, 24)
-    n = len(room.cameras)
-    depth = transform_points(room.cameras.extrinsics, room.points.reshape(n, -1, 3))[..., 2].reshape(n, 24, 32)
-    wrong = perturb_cameras(room.cameras, rot_deg=2.0, trans=0.1)
-    prior = Prior(depth_to_world(depth, wrong.extrinsics, wrong.intrinsics), torch.ones(n, 24, 32), wrong)
-    assert torch.allclose(reposed(prior, prior.cameras).points, prior.points, atol=1e-4)
-    moved = reposed(prior, room.cameras)  # the right depth on the right cameras: the exact points
-    assert moved.cameras is room.cameras
-    assert (moved.points - room.points).norm(dim=-1).max() < 1e-3
-
-
 def test_grounding_records_its_rounds_and_ba_decision():
     from ggpt.pipeline import ground
 
@@ -50,3 +33,29 @@ def test_grounding_records_its_rounds_and_ba_decision():
     assert g.sfm.ba_report["grounding_rounds"] == g.rounds
     assert g.sfm.ba_converged == any(r["ba_decision"] == "accepted" for r in g.rounds)
     assert all(r["ba_reason"] for r in g.rounds)
+
+
+def test_grounded_start_is_on_bas_cameras_and_closer_to_the_truth():
+    from ggpt.pipeline import grounded_start
+    from ggpt.sfm.pipeline import run_sfm
+    from ggpt.sfm.synthetic import box_room, perturb_cameras
+
+    from ggpt.types import Prior
+
+    room = box_room(4, 64, 48, noise_px=0.2)
+    # a smooth error the refinement under X_s can remove: each view's depth off by its own scale
+    c = room.cameras.centers[:, None, None]
+    scale = torch.tensor([1.0, 1.04, 0.95, 1.08])[:, None, None, None]
+    prior = Prior(c + scale * (room.points - c), torch.ones(4, 48, 64),
+                  perturb_cameras(room.cameras, rot_deg=1.0, trans=0.05))
+    sfm = run_sfm(room.views, prior, room.matches)
+    assert sfm.ba_converged
+    start = grounded_start(prior, sfm)
+    assert start.cameras is sfm.cameras and start.points.shape == prior.points.shape
+    from ggpt.geometry import apply_sim3, umeyama
+
+    def err(points):  # gauge-free: after the best similarity onto the truth
+        p, t = points.reshape(-1, 3), room.points.reshape(-1, 3)
+        return (apply_sim3(umeyama(p, t), p) - t).norm(dim=-1).median()
+
+    assert err(start.points) < 0.5 * err(prior.points)

@@ -18,7 +18,7 @@ from ggpt.io.ply import write_ply
 from ggpt.matching import MatchConfig, match_views
 from ggpt.refine.api import refine
 from ggpt.sfm import SfMConfig, run_sfm
-from ggpt.types import Cameras, Matches, Prior, Reconstruction, SfMResult, Views
+from ggpt.types import Matches, Prior, Reconstruction, SfMResult, Views
 
 log = logging.getLogger(__name__)
 
@@ -59,9 +59,9 @@ def ground(views: Views, prior: Prior, match: MatchConfig | None = None, sfm: Sf
     The dense flows start from the prior's warps and only find matches within a few pixels of
     them; a prior's pixel error grows with the focal length (1.5 degrees is about 10 px at a 65
     degree field of view, 30-70 px at 15-30), so at narrow fields of view few matches survive.
-    Those few are right, and BA on them, once the held-out test accepts it, gives better cameras.
-    When the starting cameras were more than ``rematch_px`` off on held-out tracks, the prior's
-    depth maps are put on BA's cameras and matching starts again from there. A round whose BA is
+    Those few are right, and BA on them, once the held-out test accepts it, gives better cameras
+    and X_s. When the starting cameras were more than ``rematch_px`` off on held-out tracks,
+    matching starts again from the prior refined under that X_s (``grounded_start``). A round whose BA is
     not accepted ends the loop and keeps its starting (the last accepted) cameras, with its own
     matches and X_s, which started closer than the round before.
 
@@ -88,7 +88,7 @@ def ground(views: Views, prior: Prior, match: MatchConfig | None = None, sfm: Sf
             break
         log.info("grounding: BA moved the cameras %.3g px -> %.3g px on held-out tracks; matching again from them",
                  rep["heldout_prior_px"], rep["heldout_ba_px"])
-        start = reposed(prior, res.cameras)
+        start = grounded_start(prior, res)
     matches, res = latest
     res.ba_converged = any(x["ba_decision"] == "accepted" for x in rounds)
     res.ba_report = {**res.ba_report, "grounding_rounds": rounds}
@@ -96,14 +96,15 @@ def ground(views: Views, prior: Prior, match: MatchConfig | None = None, sfm: Sf
     return Grounding(matches, res, rounds, timings)
 
 
-def reposed(prior: Prior, cameras: Cameras) -> Prior:
-    """The prior's depth maps (depth of each point in its own view) unprojected with other cameras."""
-    from ggpt.geometry.camera import depth_to_world, transform_points
+def grounded_start(prior: Prior, sfm: SfMResult) -> Prior:
+    """The next round's start: the prior refined under X_s by the classical baseline, on BA's cameras.
 
-    n, h, w, _ = prior.points.shape
-    depth = transform_points(prior.cameras.extrinsics, prior.points.reshape(n, -1, 3))[..., 2].reshape(n, h, w)
-    return Prior(depth_to_world(depth, cameras.extrinsics, cameras.intrinsics), prior.conf, cameras,
-                 source=prior.source)
+    Putting the prior's depth maps on BA's cameras is not enough: at wide baselines and narrow
+    fields of view the prior's depth errors alone move the warps by 4-19 px (dev ring-8 scene 1;
+    9-48 px with the prior's cameras); the baseline refinement under X_s brings them to 1-2 px.
+    """
+    rec = refine(prior, sfm, method="baseline")
+    return Prior(rec.points, prior.conf, rec.cameras, source=prior.source)
 
 
 @dataclass
