@@ -125,3 +125,18 @@ def test_near_degenerate_ba_improves_held_out_error_or_keeps_the_prior():
     else:
         assert used is cams
     assert camera_errors(used, room.cameras)["rel_rot_deg"] < 0.5
+
+
+def test_ba_that_leaves_the_trust_region_around_the_prior_is_rejected():
+    room = box_room(4, 96, 72, noise_px=0.3)
+    _, heldout, _ = _tracks(room, 128)
+    views = [0, 1, 2, 3]
+    prior = perturb_cameras(room.cameras, rot_deg=1.0, trans=0.05)
+    far = perturb_cameras(room.cameras, rot_deg=0.0, trans=0.0)
+    far.extrinsics[2] = perturb_cameras(room.cameras.subset([2]), rot_deg=12.0, trans=0.0, seed=3).extrinsics[0]
+    ok, reason, info = accept_ba(heldout, prior, far, views)
+    assert not ok and "relative rotation" in reason and info["ba_rotation_change_deg"] > 10
+    zoomed = perturb_cameras(room.cameras, rot_deg=0.0, trans=0.0)
+    zoomed.intrinsics[:, :2, :2] *= 1.2
+    ok, reason, info = accept_ba(heldout, prior, zoomed, views)
+    assert not ok and "focal" in reason and abs(info["ba_focal_change"] - 0.2) < 0.01

@@ -6,7 +6,8 @@ exact cameras drifted 4.6 degrees away at a lower cost. So the SfM stage holds o
 trusted tracks, triangulates each with the cameras under test (multi-view DLT) and measures how
 far the point reprojects from its observations. Cameras that agree with the images better make
 that error smaller; BA is accepted only when it makes the error clearly smaller than the prior's
-cameras do, overall and in no view much larger.
+cameras do, overall and in no view much larger, and when it stays within a trust region around
+the prior (``AcceptanceConfig``).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from ggpt.eval.metrics import relative_pose_errors
 from ggpt.sfm.tracks import Tracks
 from ggpt.sfm.triangulation import reprojection_errors, triangulate_dlt
 from ggpt.types import Cameras
@@ -26,6 +28,12 @@ class AcceptanceConfig:
     """When BA's cameras replace the prior's."""
 
     min_tracks: int = 20  # held-out tracks needed to judge at all (fewer: BA is not accepted)
+    # a trust region around the prior: held-out tracks come from the same matcher, and with two-view
+    # tracks a coherent matching bias fits a wrong geometry as well as the right one (dev object-8
+    # scene 0 at half width: held-out error 2.64 -> 0.30 px while BA moved a relative rotation by 11.6
+    # deg and the focal by 21 %, pose AUC@5 67 -> 16); no feed-forward prior is that far off
+    max_rotation_change_deg: float = 10.0  # largest change of any relative rotation
+    max_focal_change: float = 0.10  # largest relative change of a focal length
     min_gain: float = 0.1  # the median held-out error must fall by at least this fraction
     view_ratio: float = 2.0  # ... and no view's median error may grow beyond ratio x prior + slack
     view_slack_px: float = 0.5
@@ -93,9 +101,18 @@ def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int
         accepted, a one-line reason, and the numbers behind it (``heldout_prior_px``,
         ``heldout_ba_px``, ``heldout_tracks``, ``worst_view``, ``worst_view_prior_px``, ``worst_view_ba_px``).
     """
+    rot, _ = relative_pose_errors(adjusted.extrinsics[views], prior.extrinsics[views])
+    move = float(rot.max()) if len(rot) else 0.0
+    focal = float((adjusted.intrinsics[views, 0, 0] / prior.intrinsics[views, 0, 0] - 1).abs().max())
+    info: dict[str, float] = {"ba_rotation_change_deg": move, "ba_focal_change": focal}
+    if move > config.max_rotation_change_deg:
+        return False, (f"BA turned a relative rotation by {move:.3g} deg (more than "
+                       f"{config.max_rotation_change_deg:g} deg from the prior)"), info
+    if focal > config.max_focal_change:
+        return False, f"BA changed a focal length by {focal:.1%} (more than {config.max_focal_change:.0%})", info
     before, after = held_out_error(tracks, prior, views), held_out_error(tracks, adjusted, views)
     both = torch.isfinite(before.per_track) & torch.isfinite(after.per_track)
-    info: dict[str, float] = {"heldout_tracks": float(both.sum())}
+    info["heldout_tracks"] = float(both.sum())
     if int(both.sum()) < config.min_tracks:
         return False, f"only {int(both.sum())} held-out tracks to judge BA by (need {config.min_tracks})", info
     e0, e1 = float(before.per_track[both].median()), float(after.per_track[both].median())
