@@ -43,4 +43,17 @@ def test_bench_scenes_reports_ba_against_ground_truth(tmp_path):
     assert {"time_match_s", "time_ba_s", "time_dlt_s", "ba_rel_rot_deg", "prior_rel_rot_deg", "ba_centre",
             "xs_median_err_m", "xs_within_1cm"} <= set(row)
     assert all(v == v for v in row.values())  # no NaN
+    assert row["ba_decision"] in ("accepted", "rejected", "failed") and row["ba_reason"]
+    assert {"ba_obs_per_track", "pairs_100_ba", "pairs_100_dlt", "grounding_rounds"} <= set(row)
     json.dumps(rows)
+
+
+def test_bench_scenes_report_na_not_zero_without_ground_truth_depth(tmp_path):
+    room = box_room(3, 96, 72)
+    prior = room.prior(perturb_cameras(room.cameras, 0.5, 0.02))
+    write_scene(Scene(room.views, GroundTruth(torch.zeros(3, 72, 96), room.cameras), prior), tmp_path / "s1")
+    row = bench_scenes(tmp_path, SfMConfig(), width=96)["s1"]
+    for key in ("match_precision_2px", "match_coverage", "xs_accuracy_1cm", "prior_accuracy_1cm",
+                "xs_completeness_1cm"):
+        assert row[key] is None, key
+    assert row["pose_auc5_ba"] is not None and row["xs_pixel_coverage"] > 0  # what needs no depth is measured

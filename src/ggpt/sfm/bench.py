@@ -197,7 +197,9 @@ def run_bench(args) -> int:
     rows["summary"] = {"dlt_speedup_vs_pycolmap": dlt["speedup"], "dlt_speedup_cpu_vs_pycolmap": dlt["speedup_cpu"],
                        "dlt_median_error_ratio_vs_pycolmap": dlt["error_ratio"]}
     if args.data:
-        scenes = bench_scenes(args.data, cfg, args.width)
+        from ggpt.matching import MatchConfig
+
+        scenes = bench_scenes(args.data, cfg, args.width, MatchConfig(sparse_init=args.sparse_init))
         rows.update(scenes)
         rows["summary"].update(scenes.get("mean", {}))
     print(markdown_table(rows))
@@ -207,7 +209,7 @@ def run_bench(args) -> int:
     return 0
 
 
-def bench_scenes(root: str | Path, config, width: int = 518) -> dict[str, dict[str, float]]:
+def bench_scenes(root: str | Path, config, width: int = 518, match=None) -> dict[str, dict[str, float]]:
     """run_sfm on ``root`` or every scene folder under it (prior.npz and ground truth required), with the matcher."""
     from ggpt.io.scene import list_scene_dirs, read_scene
     from ggpt.pipeline import ground
@@ -218,7 +220,7 @@ def bench_scenes(root: str | Path, config, width: int = 518) -> dict[str, dict[s
         if scene.prior is None or scene.gt is None:
             log.warning("%s: no prior.npz or no ground truth; skipped", path)
             continue
-        g = ground(scene.views, scene.prior, sfm=config)
+        g = ground(scene.views, scene.prior, match, config)
         matches, res, t_match = g.matches, g.sfm, g.timings["time_matching_s"]
         rep = res.ba_report
         row = {"time_match_s": t_match, **res.timings, "ba_converged": float(res.ba_converged),
@@ -313,4 +315,5 @@ def register_bench(sub) -> None:
     p.add_argument("--loss-scale", type=float, default=1.0, help="Cauchy scale of BA in pixels")
     p.add_argument("--width", type=int, default=518, help="working width of the scenes (the prior's)")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    p.add_argument("--sparse-init", action="store_true", help="SIFT + PnP correction of the starting warps")
     p.set_defaults(func=run_bench)

@@ -29,6 +29,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--matcher", default="default",
                    help="matcher name (default = dis + farneback, dis, farneback, roma, romav2, ufm)")
     p.add_argument("--second", default=None, help="a second matcher to ensemble with")
+    p.add_argument("--sparse-init", action="store_true",
+                   help="correct the prior's starting warps by SIFT matches + PnP first (ggpt.matching.sparse)")
     p.add_argument("--anchors", type=int, default=2048, help="BA anchors per view (n_BA)")
     p.add_argument("--saliency", default="harris", help="anchor saliency backend (harris, shi_tomasi, superpoint)")
     p.add_argument("--camera-model", default="SIMPLE_PINHOLE", choices=["SIMPLE_PINHOLE", "PINHOLE"])
@@ -53,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     config = SfMConfig(anchors=AnchorConfig(per_view=args.anchors, saliency=args.saliency),
                        ba=BAConfig(camera_model=args.camera_model, shared_camera=not args.per_view_cameras),
                        run_ba=not args.no_ba)
-    g = ground(scene.views, scene.prior, MatchConfig(matcher=args.matcher, second=args.second), config)
+    g = ground(scene.views, scene.prior, MatchConfig(matcher=args.matcher, second=args.second, sparse_init=args.sparse_init), config)
     res, t_match = g.sfm, g.timings["time_matching_s"]
     total = t_match + g.timings["time_sfm_s"]  # matching + BA + DLT + guidance, like ``ggpt bench sfm``
     write_sfm(args.out, res, scene.views.names, scene.views.original_sizes, args.colmap_max_points,
