@@ -59,3 +59,12 @@ def test_grounded_start_is_on_bas_cameras_and_closer_to_the_truth():
         return (apply_sim3(umeyama(p, t), p) - t).norm(dim=-1).median()
 
     assert err(start.points) < 0.5 * err(prior.points)
+
+
+def test_demo_refuses_ggpt_without_weights_before_running_a_stage(tmp_path, capsys):
+    from ggpt.cli import main
+
+    assert main(["demo", "--refine", "ggpt", "--out", str(tmp_path / "out")]) == 1
+    err = capsys.readouterr().err
+    assert "--checkpoint" in err and "Traceback" not in err
+    assert not (tmp_path / "out").exists()

@@ -29,6 +29,11 @@ def run(args: argparse.Namespace) -> int:
     from ggpt.io.scene import read_scene
     from ggpt.pipeline import PipelineConfig, reconstruct, write_outputs
 
+    from ggpt.types import ValidationError
+
+    if args.refine == "ggpt" and not args.checkpoint:  # checked before any stage runs
+        raise ValidationError("--refine ggpt needs --checkpoint DIR: no trained GGPT weights ship yet "
+                              "(use --refine baseline, the default)")
     root = sample_dir()
     scene = read_scene(root)
     print(f"sample scene: {len(scene)} views at {scene.views.width}x{scene.views.height} from {root}")
@@ -45,8 +50,9 @@ def run(args: argparse.Namespace) -> int:
     cover = float(sfm.guidance_mask.float().mean() * 100)
     print(f"\nX_s: {len(sfm.points)} points covering {cover:.1f} % of the pixels; accuracy@1cm "
           f"{sparse['accuracy_1cm']:.1f} %, @5cm {sparse['accuracy_5cm']:.1f} %; BA "
-          f"{'converged' if sfm.ba_converged else 'failed (prior cameras kept)'}")
-    print("time: " + ", ".join(f"{k[5:-2]} {v:.1f} s" for k, v in result.timings.items()))
+          f"{'accepted' if sfm.ba_converged else 'not accepted (prior cameras kept)'}: "
+          f"{sfm.ba_report.get('ba_reason', '')}")
+    print("time: " + ", ".join(f"{k[5:-2]} {v:.1f} s" for k, v in result.timings.items() if k.startswith("time_")))
     paths = write_outputs(result, scene.views, args.out)
     write_json(args.out / "metrics.json", {"dense": rows, "sparse": sparse, "xs_pixel_coverage": cover,
                                            "timings": result.timings})
