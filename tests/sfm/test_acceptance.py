@@ -133,9 +133,9 @@ def test_ba_that_leaves_the_trust_region_around_the_prior_is_rejected():
     views = [0, 1, 2, 3]
     prior = perturb_cameras(room.cameras, rot_deg=1.0, trans=0.05)
     far = perturb_cameras(room.cameras, rot_deg=0.0, trans=0.0)
-    far.extrinsics[2] = perturb_cameras(room.cameras.subset([2]), rot_deg=18.0, trans=0.0, seed=3).extrinsics[0]
+    far.extrinsics[2] = perturb_cameras(room.cameras.subset([2]), rot_deg=12.0, trans=0.0, seed=3).extrinsics[0]
     ok, reason, info = accept_ba(heldout, prior, far, views)
-    assert not ok and "relative rotation" in reason and info["ba_rotation_change_deg"] > 15
+    assert not ok and "relative rotation" in reason and info["ba_rotation_change_deg"] > 10
     zoomed = perturb_cameras(room.cameras, rot_deg=0.0, trans=0.0)
     zoomed.intrinsics[:, :2, :2] *= 1.2
     ok, reason, info = accept_ba(heldout, prior, zoomed, views)
