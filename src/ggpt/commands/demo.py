@@ -50,8 +50,9 @@ def run(args: argparse.Namespace) -> int:
     cover = float(sfm.guidance_mask.float().mean() * 100)
     print(f"\nX_s: {len(sfm.points)} points covering {cover:.1f} % of the pixels; accuracy@1cm "
           f"{sparse['accuracy_1cm']:.1f} %, @5cm {sparse['accuracy_5cm']:.1f} %; BA "
-          f"{'accepted' if sfm.ba_converged else 'not accepted (prior cameras kept)'}: "
-          f"{sfm.ba_report.get('ba_reason', '')}")
+          f"{'accepted' if sfm.ba_converged else 'not accepted (prior cameras kept)'}")
+    for r in sfm.ba_report.get("grounding_rounds", []):
+        print(f"  round {r['round'] + 1}: BA {r['ba_decision']} ({r['ba_reason']})")
     print("time: " + ", ".join(f"{k[5:-2]} {v:.1f} s" for k, v in result.timings.items() if k.startswith("time_")))
     paths = write_outputs(result, scene.views, args.out)
     write_json(args.out / "metrics.json", {"dense": rows, "sparse": sparse, "xs_pixel_coverage": cover,
