@@ -146,10 +146,10 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
         return prior.cameras, {**report, "ba_decision": "failed", "ba_reason": ba.message}
     accepted, reason, numbers = accept_ba(heldout, prior.cameras, ba.cameras, included, config.acceptance)
     report.update(numbers)
-    log.info("BA %s: %s", "accepted" if accepted else "rejected, prior cameras kept", reason)
     if not accepted:
         log.warning("bundle adjustment rejected (%s); keeping the prior's cameras", reason)
         return prior.cameras, {**report, "ba_decision": "rejected", "ba_reason": reason}
+    log.info("BA accepted: %s", reason)
     return ba.cameras, {**report, "ba_decision": "accepted", "ba_reason": reason}
 
 
