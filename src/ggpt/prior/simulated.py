@@ -280,8 +280,10 @@ def unproject_prior_depth(prior: Prior) -> Tensor:
     return cam[..., 2]
 
 
-def predict(scene: Scene, profile: str | SimulatedProfile = "vggt", seed: int = 0) -> Prior:
-    """The ``simulated`` prior backend: a prior for a scene that has ground truth (see ``simulate_prior``)."""
+def predict(scene: Scene, profile: str | SimulatedProfile = "vggt", seed: int = 0, device: str = "cpu",
+            intrinsics=None) -> Prior:
+    """The ``simulated`` prior backend: a prior for a scene that has ground truth (see ``simulate_prior``);
+    ``device`` and ``intrinsics`` are accepted like every backend's and ignored."""
     if scene.gt is None:
         raise ValueError(f"prior backend 'simulated' needs ground truth (depths/, extrinsics.npy, intrinsics.npy) "
                          f"in {scene.root or 'the scene'}")
