@@ -13,6 +13,7 @@ import sys
 
 COMMAND_MODULES = [
     "ggpt.commands.demo",
+    "ggpt.commands.reconstruct",
     "ggpt.eval.cli",
     "ggpt.sfm.cli",
     "ggpt.synth.cli",

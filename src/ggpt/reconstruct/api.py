@@ -1,0 +1,333 @@
+"""``ggpt.reconstruct(INPUT, OUT)``: from a folder of photos (or a scene folder, or a video) to outputs.
+
+Stages, each cached in ``OUT/cache/`` (``ggpt.reconstruct.cache``):
+    inputs (checked, never cached) -> prior -> grounding (matching + BA + DLT) -> refinement
+    -> outputs (``ggpt.reconstruct.outputs``) -> report.html (``ggpt.report``)
+Everything the user can get wrong (options, files, images) is checked before the prior runs, and
+raises ``ValidationError`` naming the file and the problem; nothing in OUT is written before that.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import logging
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ggpt.io.images import WORKING_WIDTH
+from ggpt.matching import MatchConfig
+from ggpt.pipeline import GroundingConfig
+from ggpt.reconstruct import cache as C
+from ggpt.reconstruct.inputs import Inputs, load_inputs
+from ggpt.reconstruct.known import apply_known_cameras
+from ggpt.types import Prior, Reconstruction, Scene, SfMResult, ValidationError
+
+log = logging.getLogger(__name__)
+
+STAGES = ("prior", "grounding", "refinement")
+
+
+@dataclass
+class ReconstructConfig:
+    """Options of a run (the command line's, one to one).
+
+    Attributes:
+        prior: prior backend name (``ggpt.prior.BACKENDS``) or a path to a prior file/folder (``file``).
+        prior_file: the file or folder for the ``file`` backend (default: a scene folder's prior.npz).
+        prior_options: extra keyword options for the backend.
+        refine: "ggpt", "baseline" or "prior"; None is the best shipped refiner (``ggpt.weights``).
+        checkpoint: GGPT weights folder for a "ggpt" refiner (default: the shipped weights).
+        intrinsics, poses: files of known cameras (``ggpt.reconstruct.inputs``).
+        max_views: keep at most this many views, evenly spaced (None: all).
+        frames: frames sampled from a video input.
+        device: where the prior backend and learned matchers run.
+        width: working width (518, the paper's; smaller for quick looks).
+        resume: reuse the finished stages in OUT/cache whose options did not change.
+        report: write report.html.
+        progress: a progress bar over the stages.
+    """
+
+    prior: str = "colmap"
+    prior_file: str | Path | None = None
+    prior_options: dict = field(default_factory=dict)
+    refine: str | None = None
+    checkpoint: str | Path | None = None
+    intrinsics: str | Path | None = None
+    poses: str | Path | None = None
+    max_views: int | None = None
+    frames: int = 8
+    device: str = "cpu"
+    width: int = WORKING_WIDTH
+    resume: bool = False
+    match: MatchConfig = field(default_factory=MatchConfig)
+    grounding: GroundingConfig = field(default_factory=GroundingConfig)
+    colmap_max_points: int = 200000
+    report: bool = True
+    progress: bool = True
+
+
+@dataclass
+class ReconstructResult:
+    """What a run made.
+
+    Attributes:
+        out: the output folder.
+        paths: output name -> path (``ff_points``, ``sfm_points``, ``ggpt_points``, ``prior``,
+            ``refined``, ``depths``, ``cameras``, ``sparse``, ``images``, ``report``, ...).
+        inputs: the checked inputs (views, files, ground truth if any).
+        prior: the prior (with known cameras applied).
+        sfm: the grounding's SfM result (cameras after BA, X_s, guidance).
+        reconstruction: the refined dense point maps and cameras.
+        timings: seconds per stage (``time_<stage>_s``; a cached stage keeps the time it took when it ran).
+        cached: the stages loaded from the cache instead of run.
+        coverage: (N,) fraction of each view's pixels with a trusted match (M_DLT) to another view.
+        metrics: with ground truth, {"prior": {...}, "refined": {...}} (``ggpt.eval.metrics``), else None.
+        rounds: what each grounding round did.
+    """
+
+    out: Path
+    paths: dict[str, Path]
+    inputs: Inputs
+    prior: Prior
+    sfm: SfMResult
+    reconstruction: Reconstruction
+    timings: dict[str, float]
+    cached: list[str]
+    coverage: np.ndarray
+    metrics: dict | None = None
+    rounds: list[dict] = field(default_factory=list)
+
+
+def reconstruct(input: str | Path, out: str | Path, config: ReconstructConfig | None = None,
+                **options) -> ReconstructResult:
+    """Reconstruct a folder of photos, a scene folder or a video into ``out``.
+
+    Args:
+        input: the folder (or video file).
+        out: the output folder (created; earlier outputs are replaced only once the new ones exist).
+        config: the options; ``options`` override its fields by name, e.g.
+            ``reconstruct("photos", "out", prior="file", refine="baseline")``.
+    Returns:
+        ReconstructResult with the paths written and the prior, SfM and refined objects.
+    """
+    config = replace(config or ReconstructConfig(), **options)
+    out = Path(out)
+    method, checkpoint = check_options(config)
+    backend, prior_path = resolve_prior(config)
+    inputs = load_inputs(input, width=config.width, max_views=config.max_views, frames=config.frames,
+                         frames_dir=out / "cache" / "frames", intrinsics=config.intrinsics, poses=config.poses)
+    prior_path = check_prior_source(backend, prior_path, inputs)
+    cache = C.StageCache(out / "cache", config.resume)
+    timings: dict[str, float] = {}
+    cached: list[str] = []
+    bar = _bar(config.progress)
+    t_all = time.perf_counter()
+
+    bar.set_description("prior")
+    key = C.stage_key(inputs.fingerprint, backend=backend, file=_file_hash(prior_path), options=config.prior_options,
+                      device=config.device)
+    hit = cache.load("prior", key)
+    if hit is not None:
+        prior, meta = C.prior_from(hit[0], source=backend), hit[1]
+        cached.append("prior")
+    else:
+        t0 = time.perf_counter()
+        prior = run_prior(backend, prior_path, inputs, config)
+        meta = {"time_s": time.perf_counter() - t0}
+        cache.save("prior", key, C.prior_arrays(prior), meta)
+    timings["time_prior_s"] = meta["time_s"]
+    bar.update()
+
+    bar.set_description("grounding")
+    sfm_config = sfm_config_for(inputs)
+    key = C.stage_key(key, match=config.match, sfm=sfm_config, grounding=config.grounding)
+    hit = cache.load("grounding", key)
+    if hit is not None:
+        arrays, meta = hit
+        sfm = C.sfm_from(arrays, meta["sfm"])
+        coverage = arrays["coverage"]
+        cached.append("grounding")
+    else:
+        from ggpt.pipeline import ground
+        from ggpt.sfm.masks import match_masks
+
+        t0 = time.perf_counter()
+        g = ground(inputs.views, prior, config.match, sfm_config, config.grounding)
+        coverage = match_masks(g.matches, sfm_config.masks)[1].any(1).float().mean((1, 2)).numpy()
+        sfm = g.sfm
+        del g.matches
+        arrays, sfm_meta = C.sfm_arrays(sfm)
+        meta = {"time_s": time.perf_counter() - t0, "sfm": sfm_meta, "rounds": g.rounds, "timings": g.timings}
+        cache.save("grounding", key, {**arrays, "coverage": coverage}, meta)
+    timings["time_grounding_s"] = meta["time_s"]
+    timings.update({k: v for k, v in meta["timings"].items() if k.startswith("time_")})
+    rounds = meta["rounds"]
+    bar.update()
+
+    bar.set_description(f"refinement ({method})")
+    key = C.stage_key(key, method=method, checkpoint=_file_hash(checkpoint))
+    hit = cache.load("refinement", key)
+    if hit is not None:
+        rec, meta = C.reconstruction_from(hit[0], method), hit[1]
+        cached.append("refinement")
+    else:
+        from ggpt.refine.api import refine
+
+        t0 = time.perf_counter()
+        rec = refine(prior, sfm, method=method, checkpoint=checkpoint, colors=inputs.views.images)
+        meta = {"time_s": time.perf_counter() - t0}
+        cache.save("refinement", key, C.reconstruction_arrays(rec), meta)
+    timings["time_refine_s"] = meta["time_s"]
+    bar.update()
+
+    bar.set_description("outputs")
+    metrics = evaluate(inputs, prior, rec)
+    result = ReconstructResult(out, {}, inputs, prior, sfm, rec, timings, cached, np.asarray(coverage), metrics, rounds)
+    from ggpt.reconstruct.outputs import write_outputs
+
+    t0 = time.perf_counter()
+    result.paths = write_outputs(result, colmap_max_points=config.colmap_max_points)
+    timings["time_outputs_s"] = time.perf_counter() - t0
+    bar.update()
+    if config.report:
+        bar.set_description("report")
+        from ggpt.report import write_report
+
+        result.paths["report"] = write_report(result, out / "report.html")
+    bar.update()
+    bar.close()
+    timings["time_total_s"] = time.perf_counter() - t_all
+    log.info("reconstruct: %d views, %d X_s points, stages cached: %s; %.1f s", len(inputs.views), len(sfm.points),
+             ", ".join(cached) or "none", timings["time_total_s"])
+    return result
+
+
+def check_options(config: ReconstructConfig) -> tuple[str, str | Path | None]:
+    """The refiner and its checkpoint, checked before any stage (a missing checkpoint fails here)."""
+    from ggpt.refine.api import METHODS
+    from ggpt.weights import best_refiner, shipped_checkpoint
+
+    method = config.refine or best_refiner()
+    if method not in METHODS:
+        raise ValidationError(f"--refine {method}: unknown refiner; expected one of {', '.join(METHODS)}")
+    checkpoint = config.checkpoint
+    if method.startswith("ggpt"):
+        checkpoint = checkpoint or shipped_checkpoint()
+        if checkpoint is None:
+            raise ValidationError(f"--refine {method} needs GGPT weights: none ship with this version and no "
+                                  "--checkpoint DIR was given (use --refine baseline)")
+        if not Path(checkpoint).exists():
+            raise ValidationError(f"--checkpoint {checkpoint}: does not exist; expected a GGPT checkpoint folder")
+    if config.max_views is not None and config.max_views < 2:
+        raise ValidationError(f"--max-views {config.max_views}: a reconstruction needs at least 2 views")
+    if config.width < 32:
+        raise ValidationError(f"--width {config.width}: expected at least 32 pixels")
+    return method, checkpoint
+
+
+def resolve_prior(config: ReconstructConfig) -> tuple[str, Path | None]:
+    """The backend name and the file for ``file``; a path given as ``--prior`` means ``file``."""
+    from ggpt.prior import BACKENDS
+
+    name, path = config.prior, config.prior_file
+    if name not in BACKENDS:
+        if Path(name).exists():
+            name, path = "file", Path(name)
+        else:
+            raise ValidationError(f"--prior {name}: unknown backend and not an existing file; expected one of "
+                                  f"{', '.join(sorted(BACKENDS))} or a prior file/folder")
+    if importlib.util.find_spec(BACKENDS[name]) is None:
+        raise ValidationError(f"--prior {name}: this version of ggpt has no {BACKENDS[name]} module yet; use "
+                              "--prior file --prior-file PRIOR.npz (any model's output), or simulated on a scene "
+                              "with ground truth")
+    return name, Path(path) if path is not None else None
+
+
+def check_prior_source(backend: str, path: Path | None, inputs: Inputs) -> Path | None:
+    """What the backend needs from the input exists (a prior file; ground truth for ``simulated``)."""
+    if backend == "file":
+        path = path or inputs.scene_prior
+        if path is None:
+            raise ValidationError(f"--prior file: no --prior-file given and no prior.npz in {inputs.root}; expected "
+                                  "a prior .npz or a folder in the custom-eval layout")
+        if not path.exists():
+            raise ValidationError(f"--prior-file {path}: does not exist")
+    if backend == "simulated" and inputs.gt is None:
+        raise ValidationError(f"--prior simulated makes a prior from ground truth; {inputs.root} has none (expected "
+                              "a scene folder with depths/, extrinsics.npy, intrinsics.npy)")
+    return path
+
+
+def run_prior(backend: str, path: Path | None, inputs: Inputs, config: ReconstructConfig) -> Prior:
+    """Run the backend, check its output against the views and put the known cameras on it."""
+    from ggpt.prior import get_backend
+
+    predict = get_backend(backend)
+    scene = Scene(inputs.views, inputs.gt, None, str(inputs.root) if inputs.kind == "scene" else "")
+    options = dict(config.prior_options)
+    if backend == "file":
+        options["path"] = path
+    try:
+        prior = predict(scene, device=config.device, intrinsics=inputs.intrinsics, **options)
+    except ImportError as exc:
+        raise ValidationError(f"--prior {backend}: {exc}") from exc
+    v = inputs.views
+    if len(prior) != len(v) or (prior.cameras.width, prior.cameras.height) != (v.width, v.height):
+        raise ValidationError(f"--prior {backend}: returned {len(prior)} maps of {prior.cameras.width}x"
+                              f"{prior.cameras.height}; expected {len(v)} of {v.width}x{v.height}")
+    prior = apply_known_cameras(prior, inputs.intrinsics, inputs.poses)
+    prior.source = backend
+    return prior
+
+
+def sfm_config_for(inputs: Inputs):
+    """The SfM options the inputs call for: known K keeps the focal fixed, known poses skip BA,
+    mixed image sizes give one PINHOLE camera per view."""
+    from ggpt.sfm import SfMConfig
+    from ggpt.sfm.bundle_adjustment import BAConfig
+
+    ba = BAConfig()
+    if inputs.mixed_sizes:
+        ba = replace(ba, camera_model="PINHOLE", shared_camera=False)
+    if inputs.intrinsics is not None:
+        ba = replace(ba, refine_focal=False)
+    return SfMConfig(ba=ba, run_ba=inputs.poses is None)
+
+
+def evaluate(inputs: Inputs, prior: Prior, rec: Reconstruction) -> dict | None:
+    """Metrics of the prior and of the refinement against ground truth, when the input has it."""
+    if inputs.gt is None:
+        return None
+    from ggpt.eval.metrics import evaluate_points
+
+    return {"prior": evaluate_points(prior.points, inputs.gt, prior.cameras),
+            "refined": evaluate_points(rec.points, inputs.gt, rec.cameras)}
+
+
+def _file_hash(path) -> str | None:
+    """Identity of a file or folder for a cache key: its path, size and modification time."""
+    if path is None:
+        return None
+    p = Path(path)
+    if not p.exists():
+        return str(p)
+    files = sorted(x for x in p.rglob("*") if x.is_file()) if p.is_dir() else [p]
+    return str(p.resolve()) + ";" + ";".join(f"{f.name}:{f.stat().st_size}:{f.stat().st_mtime_ns}" for f in files)
+
+
+class _NoBar:
+    def set_description(self, _: str) -> None: ...
+    def update(self, _: int = 1) -> None: ...
+    def close(self) -> None: ...
+
+
+def _bar(progress: bool):
+    if not progress:
+        return _NoBar()
+    from tqdm.auto import tqdm
+
+    return tqdm(total=len(STAGES) + 2, unit="stage", bar_format="{desc}: {n}/{total} stages [{elapsed}]")
