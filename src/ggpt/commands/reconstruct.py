@@ -11,6 +11,9 @@ from pathlib import Path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    """``ggpt reconstruct`` and its companion ``ggpt view`` (``ggpt.commands.view``)."""
+    from ggpt.commands import view
+
     p = sub.add_parser("reconstruct", help="photos (folder, scene folder or video) -> refined cloud, cameras, "
                                            "COLMAP model, report.html")
     p.add_argument("input", type=Path, help="a folder of images, a scene folder (images/ ...) or a video file")
@@ -36,6 +39,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-report", action="store_true", help="do not write report.html")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
+    view.register(sub)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -65,7 +65,7 @@ class ReconstructConfig:
     resume: bool = False
     match: MatchConfig = field(default_factory=MatchConfig)
     grounding: GroundingConfig = field(default_factory=GroundingConfig)
-    colmap_max_points: int = 200000
+    colmap_max_points: int = 50000  # points in sparse/ (a seeded subset of X_s; sfm_points.ply has all)
     report: bool = True
     progress: bool = True
 

@@ -40,7 +40,7 @@ from ggpt.types import Cameras, Prior
 COPY_AS_IS = (".jpg", ".jpeg", ".png")
 
 
-def write_outputs(result, colmap_max_points: int = 200000) -> dict[str, Path]:
+def write_outputs(result, colmap_max_points: int = 50000) -> dict[str, Path]:
     """Write every output of a ``ReconstructResult`` into ``result.out``; returns name -> path."""
     from ggpt.sfm.cli import write_sfm
 
@@ -82,7 +82,7 @@ def _ply(path: Path, points, colors, conf) -> Path:
 
 def _prior(path: Path, prior: Prior) -> Path:
     with atomic_path(path) as tmp:
-        write_prior(prior, tmp)
+        write_prior(prior, tmp, compress=False)  # float maps barely compress; zlib cost seconds
     return path
 
 

@@ -43,6 +43,12 @@ def image_base64(image: np.ndarray, width: int = 160) -> str:
     return base64.b64encode(buf.getvalue()).decode("ascii")
 
 
+def _small(m: np.ndarray, width: int = 200) -> np.ndarray:
+    """Every k-th pixel of a map (H, W), so that at most ``width`` columns are drawn."""
+    k = max(1, int(np.ceil(m.shape[-1] / width)))
+    return m[..., ::k, ::k]
+
+
 def _grid(n: int, cols: int = 4):
     plt = _plt()
     cols = min(cols, n)
@@ -82,6 +88,7 @@ def maps_figure(maps: np.ndarray, names: list[str], title: str, cmap: str = "vir
                 vmin: float | None = None, vmax: float | None = None, label: str = "") -> str:
     """One image per view (N, H, W) in a grid with one shared colour scale."""
     plt = _plt()
+    maps = _small(maps)
     fig, axes = _grid(len(maps))
     finite = maps[np.isfinite(maps)]
     vmin = float(np.percentile(finite, 2)) if vmin is None and finite.size else vmin
@@ -100,6 +107,7 @@ def error_maps_figure(before: np.ndarray, after: np.ndarray, names: list[str], v
     """Per-view point error (cm) of the prior (top row) and of the refinement (bottom row); NaN = no GT."""
     plt = _plt()
     n = len(names)
+    before, after = _small(before), _small(after)
     fig, axes = plt.subplots(2, n, figsize=(2.2 * n, 3.9), squeeze=False)
     im = None
     for j in range(n):
