@@ -64,3 +64,24 @@ def test_correct_warp_removes_a_large_camera_error_from_sparse_matches():
     # too few matches: the prior's warp is kept as it is
     few = correct_warp(points, E_prior, K, prior_warp, pix_i[:10], pix_k[:10])
     assert few.method == "prior" and few.warp is prior_warp
+
+
+def test_consistent_matches_survives_a_ransac_that_asserts(monkeypatch):
+    """OpenCV's MAGSAC raises (``!model.empty()``) on some degenerate pairs (dev ring-8 scene 2);
+    the pair must then count as unmatched, not end the run."""
+    import cv2
+
+    from ggpt.matching import sparse
+
+    rng = np.random.default_rng(0)
+    desc = rng.normal(size=(40, 128)).astype(np.float32)
+    feats = sparse.Features(rng.uniform(0, 500, (40, 2)).astype(np.float32), desc)
+    pa, pb = sparse.consistent_matches(feats, feats)
+    assert len(pa) == len(pb) >= 8  # identical views: every match is consistent
+
+    def raising(*args, **kwargs):
+        raise cv2.error("OpenCV(5.1.0) estimator.cpp:418: error: (-215:Assertion failed) !model.empty()")
+
+    monkeypatch.setattr(sparse.cv2, "findFundamentalMat", raising)
+    pa, pb = sparse.consistent_matches(feats, feats)
+    assert pa.shape == pb.shape == (0, 2)
