@@ -8,6 +8,12 @@ multiplies each offset's block by that offset's weight, and adds the products in
 the outputs in one ``index_add_``: work and memory scale with the pairs that exist
 (about 9 per voxel on a surface), not with 27 per voxel.
 
+Forward and backward are written out by hand (``_SubMConvFn``): autograd would keep the
+(E, C_in) gathered rows for the backward pass and build a full-size zero gradient for
+each of the 26 per-offset slices. The hand-written backward keeps only the input rows,
+gathers again, and writes each offset's weight gradient and row gradients in place, so
+a conv stores O(N C_in) for the backward pass and its transient buffers are (E, C).
+
 Several points may share a voxel (the finest level of a dense chunk). The conv
 then acts on the voxel means of the point features and gives every point the
 output of its voxel; with one point per voxel it is the ordinary submanifold conv.
@@ -105,6 +111,56 @@ def build_neighbour_map(grid: Tensor, batch: Tensor) -> NeighbourMap:
     return NeighbourMap(index, point_voxel, out_rows, in_rows, splits)
 
 
+class _SubMConvFn(torch.autograd.Function):
+    """out = rows @ W[13] + b + sum over pairs (o, i) of offset k: out[o] += rows[i] @ W[k].
+
+    ``out_rows``/``in_rows`` are the (E,) pairs grouped by offset, ``splits`` the 28 group bounds.
+    """
+
+    @staticmethod
+    def forward(ctx, rows: Tensor, weight: Tensor, bias: Tensor | None, out_rows: Tensor, in_rows: Tensor,
+                splits: list[int]) -> Tensor:
+        ctx.save_for_backward(rows, weight, out_rows, in_rows)
+        ctx.splits = splits
+        ctx.has_bias = bias is not None
+        out = rows @ weight[_CENTRE] if bias is None else torch.addmm(bias, rows, weight[_CENTRE])
+        if in_rows.numel():
+            gathered = rows.index_select(0, in_rows)  # (E, C_in), grouped by offset
+            products = gathered.new_empty(in_rows.shape[0], weight.shape[2])
+            for k, lo, hi in _groups(splits):
+                torch.mm(gathered[lo:hi], weight[k], out=products[lo:hi])
+            out.index_add_(0, out_rows, products)
+        return out
+
+    @staticmethod
+    def backward(ctx, grad_out: Tensor):
+        rows, weight, out_rows, in_rows = ctx.saved_tensors
+        grad_out = grad_out.contiguous()
+        need_rows, need_weight, need_bias = ctx.needs_input_grad[:3]
+        grad_rows = grad_out @ weight[_CENTRE].T if need_rows else None
+        grad_weight = torch.zeros_like(weight) if need_weight else None
+        if need_weight:
+            torch.mm(rows.T, grad_out, out=grad_weight[_CENTRE])
+        if in_rows.numel() and (need_rows or need_weight):
+            grad_pairs = grad_out.index_select(0, out_rows)  # (E, C_out)
+            gathered = rows.index_select(0, in_rows) if need_weight else None
+            grad_gathered = grad_pairs.new_empty(in_rows.shape[0], rows.shape[1]) if need_rows else None
+            for k, lo, hi in _groups(ctx.splits):
+                if need_weight:
+                    torch.mm(gathered[lo:hi].T, grad_pairs[lo:hi], out=grad_weight[k])
+                if need_rows:
+                    torch.mm(grad_pairs[lo:hi], weight[k].T, out=grad_gathered[lo:hi])
+            if need_rows:
+                grad_rows.index_add_(0, in_rows, grad_gathered)
+        grad_bias = grad_out.sum(0) if ctx.has_bias and need_bias else None
+        return grad_rows, grad_weight, grad_bias, None, None, None
+
+
+def _groups(splits: list[int]) -> list[tuple[int, int, int]]:
+    """(offset, lo, hi) of the non-empty pair groups."""
+    return [(k, lo, hi) for k, (lo, hi) in enumerate(zip(splits[:-1], splits[1:])) if hi > lo]
+
+
 def submanifold_conv3d(feat: Tensor, nmap: NeighbourMap, weight: Tensor, bias: Tensor | None = None) -> Tensor:
     """3x3x3 submanifold convolution.
 
@@ -121,15 +177,10 @@ def submanifold_conv3d(feat: Tensor, nmap: NeighbourMap, weight: Tensor, bias: T
     if nmap.point_voxel is None:
         rows = feat
     else:
-        rows = feat.new_zeros(nmap.num_rows, feat.shape[1]).scatter_reduce_(
-            0, nmap.point_voxel[:, None].expand_as(feat), feat, "mean", include_self=False)
-    per_offset = weight.unbind(0)  # one backward node for all 27 slices
-    centre = rows @ per_offset[_CENTRE] if bias is None else torch.addmm(bias, rows, per_offset[_CENTRE])
-    gathered = rows[nmap.in_rows]  # (E, C_in), grouped by offset
-    parts = [gathered[lo:hi] @ per_offset[k]
-             for k, (lo, hi) in enumerate(zip(nmap.splits[:-1], nmap.splits[1:])) if hi > lo]
-    out = centre.index_add_(0, nmap.out_rows, torch.cat(parts)) if parts else centre
-    return out if nmap.point_voxel is None else out[nmap.point_voxel]
+        count = torch.bincount(nmap.point_voxel, minlength=nmap.num_rows).to(feat.dtype)
+        rows = feat.new_zeros(nmap.num_rows, feat.shape[1]).index_add_(0, nmap.point_voxel, feat) / count[:, None]
+    out = _SubMConvFn.apply(rows.contiguous(), weight.contiguous(), bias, nmap.out_rows, nmap.in_rows, nmap.splits)
+    return out if nmap.point_voxel is None else out.index_select(0, nmap.point_voxel)
 
 
 class SubMConv3d(nn.Module):
