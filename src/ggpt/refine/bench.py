@@ -21,10 +21,11 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import torch
+from torch import Tensor
 
 from ggpt.eval.metrics import evaluate_points
 from ggpt.eval.table import markdown_table, write_json
@@ -37,7 +38,8 @@ from ggpt.types import Scene, SfMResult
 log = logging.getLogger(__name__)
 
 COLUMNS = ["scene", "views", "xs_source", "num_xs", "linked_pct", "auc5_prior", "auc10_prior", "auc5_baseline",
-           "auc10_baseline", "auc5_ggpt", "auc10_ggpt", "sfm_time_s", "baseline_time_s", "ggpt_scene_time_s"]
+           "auc10_baseline", "auc5_ggpt", "auc10_ggpt", "auc5_ggpt_baseline", "auc10_ggpt_baseline", "sfm_time_s",
+           "baseline_time_s", "ggpt_scene_time_s", "ggpt_baseline_scene_time_s"]
 
 
 def list_scenes(data: str | Path, limit: int | None = None) -> list[Path]:
@@ -69,12 +71,10 @@ def scene_sfm(scene: Scene, source: str = "auto") -> tuple[SfMResult, str]:
     return synthetic_sfm(scene.gt, scene.prior, scene.views, SyntheticSfMConfig()), "synthetic"
 
 
-def bench_scene(scene: Scene, sfm: SfMResult, source: str, checkpoint: str | None,
-                ggpt_config: GGPTRefineConfig) -> dict:
-    """AUC rows of one scene for every method that can run."""
+def reference_rows(scene: Scene, sfm: SfMResult) -> tuple[dict, Tensor]:
+    """AUC@5/10 of the prior and of the classical baseline, and the baseline's (N, H, W, 3) points."""
     gt = scene.gt
-    row = {"scene": Path(scene.root).name, "views": len(scene), "xs_source": source, "num_xs": sfm.points.shape[0],
-           "linked_pct": float(sfm.guidance_mask.float().mean() * 100)}
+    row: dict = {}
     m = evaluate_points(scene.prior.points, gt)
     row.update(auc5_prior=m["auc5"], auc10_prior=m["auc10"])
     t = time.perf_counter()
@@ -82,12 +82,57 @@ def bench_scene(scene: Scene, sfm: SfMResult, source: str, checkpoint: str | Non
     row["baseline_time_s"] = time.perf_counter() - t
     m = evaluate_points(rec.points, gt)
     row.update(auc5_baseline=m["auc5"], auc10_baseline=m["auc10"])
-    if checkpoint:
+    return row, rec.points
+
+
+def bench_config(dense_stride: int = 6, max_guidance: int | None = 30_000) -> GGPTRefineConfig:
+    """GGPT inference settings of ``ggpt bench refine`` (and of the dev evaluation during training)."""
+    return GGPTRefineConfig(dense_stride=dense_stride, max_guidance=max_guidance)
+
+
+def ggpt_rows(scene: Scene, sfm: SfMResult, net_prior, net_baseline, config: GGPTRefineConfig,
+              baseline_points: Tensor | None = None, inputs: tuple[str, ...] = ("prior", "baseline")) -> dict:
+    """AUC@5/10 of GGPT on the prior (``auc*_ggpt``) and on the baseline's output (``auc*_ggpt_baseline``).
+
+    Args:
+        net_prior, net_baseline: a checkpoint folder or a loaded network per input (None: not run).
+        baseline_points: the baseline's output if already computed (else ``dense_input`` computes it).
+        inputs: which of the two to run.
+    """
+    row: dict = {}
+    for mode, net in (("prior", net_prior), ("baseline", net_baseline)):
+        if net is None or mode not in inputs:
+            continue
+        suffix = "" if mode == "prior" else "_baseline"
+        cfg = replace(config, input=mode)
         t = time.perf_counter()
-        rec = refine(scene.prior, sfm, "ggpt", checkpoint=checkpoint, config=ggpt_config)
-        row["ggpt_scene_time_s"] = time.perf_counter() - t
-        m = evaluate_points(rec.points, gt)
-        row.update(auc5_ggpt=m["auc5"], auc10_ggpt=m["auc10"])
+        if isinstance(net, torch.nn.Module):
+            net.eval()
+            rec = refine_ggpt(scene.prior, sfm, net, cfg, dense=baseline_points if mode == "baseline" else None)
+        else:
+            rec = refine(scene.prior, sfm, "ggpt", checkpoint=net, config=cfg)
+        row[f"ggpt{suffix}_scene_time_s"] = time.perf_counter() - t
+        m = evaluate_points(rec.points, scene.gt)
+        row.update({f"auc5_ggpt{suffix}": m["auc5"], f"auc10_ggpt{suffix}": m["auc10"]})
+    return row
+
+
+def bench_scene(scene: Scene, sfm: SfMResult, source: str, checkpoint: str | None, ggpt_config: GGPTRefineConfig,
+                checkpoint_baseline: str | None = None) -> dict:
+    """AUC rows of one scene for every method that can run (GGPT on the prior with ``checkpoint``, on
+    the baseline's output with ``checkpoint_baseline``)."""
+    row = {"scene": Path(scene.root).name, "views": len(scene), "xs_source": source, "num_xs": sfm.points.shape[0],
+           "linked_pct": float(sfm.guidance_mask.float().mean() * 100)}
+    ref, baseline = reference_rows(scene, sfm)
+    row.update(ref)
+    nets = {}
+    for key, path in (("prior", checkpoint), ("baseline", checkpoint_baseline)):
+        if path:
+            from ggpt.model.checkpoint import load_checkpoint
+
+            nets[key] = nets.get(path) or load_checkpoint(path, ggpt_config.device)
+            nets[path] = nets[key]
+    row.update(ggpt_rows(scene, sfm, nets.get("prior"), nets.get("baseline"), ggpt_config, baseline))
     return row
 
 
@@ -159,18 +204,51 @@ def time_ggpt(scene: Scene, sfm: SfMResult, checkpoint: str | None, model: str =
     return out
 
 
+def cached_scene_sfm(scene: Scene, source: str, profile: str, cache: str | None) -> tuple[SfMResult, str, float]:
+    """``scene_sfm`` through the X_s cache (``synth.train_windows``): SfM results are read from / written to
+    ``cache`` (synthetic ones are never cached). Returns X_s, its source and the seconds it took (0 when read)."""
+    from ggpt.synth.train_windows import cached_xs_path, load_sfm, save_sfm
+
+    path = cached_xs_path(scene.root, profile, cache) if cache and source != "synthetic" else None
+    if path is not None and path.is_file():
+        return load_sfm(path), "sfm", 0.0
+    t = time.perf_counter()
+    sfm, got = scene_sfm(scene, source)
+    secs = time.perf_counter() - t
+    if path is not None and got == "sfm":
+        path.parent.mkdir(parents=True, exist_ok=True)
+        save_sfm(sfm, path, {"profile": profile, "scene": str(scene.root), "sfm_time_s": secs, "xs_source": "sfm"})
+    return sfm, got, secs
+
+
+def default_checkpoints(args: argparse.Namespace) -> tuple[str | None, str | None]:
+    """GGPT checkpoints for the prior and the baseline input: the flags, else the shipped weights."""
+    if args.no_ggpt:
+        return None, None
+    from ggpt.weights import shipped_checkpoint_for
+
+    prior = args.checkpoint or (None if args.checkpoint_baseline else shipped_checkpoint_for("prior"))
+    base = args.checkpoint_baseline or (None if args.checkpoint else shipped_checkpoint_for("baseline"))
+    return (str(prior) if prior else None), (str(base) if base else None)
+
+
 def run(args: argparse.Namespace) -> int:
-    cfg = GGPTRefineConfig(dense_stride=args.dense_stride, max_guidance=args.max_guidance or None)
+    from ggpt.synth.generate import prior_filename
+
+    cfg = bench_config(args.dense_stride, args.max_guidance or None)
+    checkpoint, checkpoint_baseline = default_checkpoints(args)
+    prior_name = prior_filename(args.prior_profile)
     rows, timing_case = [], None
     for root in list_scenes(args.data, args.limit):
-        scene = read_scene(root)
+        if not (root / prior_name).is_file():
+            raise FileNotFoundError(f"bench refine: {root / prior_name} does not exist (--prior-profile "
+                                    f"{args.prior_profile})")
+        scene = read_scene(root, prior_name=prior_name)
         if scene.gt is None or scene.prior is None:
-            log.warning("skipping %s: needs ground truth and prior.npz", root)
+            log.warning("skipping %s: needs ground truth and %s", root, prior_name)
             continue
-        t = time.perf_counter()
-        sfm, source = scene_sfm(scene, args.xs)
-        sfm_time = time.perf_counter() - t
-        row = bench_scene(scene, sfm, source, args.checkpoint, cfg)
+        sfm, source, sfm_time = cached_scene_sfm(scene, args.xs, args.prior_profile, args.xs_cache)
+        row = bench_scene(scene, sfm, source, checkpoint, cfg, checkpoint_baseline)
         row["sfm_time_s"] = sfm_time
         rows.append(row)
         log.info("%s", {k: row.get(k) for k in COLUMNS if k in row})
@@ -182,9 +260,10 @@ def run(args: argparse.Namespace) -> int:
     mean = {k: sum(r[k] for r in rows) / len(rows) for k in keys if all(k in r for r in rows)}
     sources = sorted({r["xs_source"] for r in rows})
     result = {"bench": "refine", "data": str(args.data), "xs_source": sources[0] if len(sources) == 1 else "mixed",
+              "prior_profile": args.prior_profile, "checkpoint": checkpoint, "checkpoint_baseline": checkpoint_baseline,
               "num_scenes": len(rows), **mean, "scenes": rows}
     if not args.no_timing:
-        result.update(time_ggpt(*first_views(*timing_case, args.timing_views), args.checkpoint, args.timing_model, cfg))
+        result.update(time_ggpt(*first_views(*timing_case, args.timing_views), checkpoint, args.timing_model, cfg))
     write_json(args.json, result)
     table_rows = rows + [{"scene": "mean", **mean}]
     print(markdown_table(table_rows, [c for c in COLUMNS if any(c in r for r in table_rows)]))
@@ -200,7 +279,15 @@ def register_bench(sub) -> None:
     p = sub.add_parser("refine", help="point AUC of prior / classical baseline / GGPT refinement, GGPT time and memory")
     p.add_argument("--data", required=True, help="folder of scene folders (images, GT, prior.npz)")
     p.add_argument("--json", required=True, help="where to write the results")
-    p.add_argument("--checkpoint", default=None, help="GGPT checkpoint folder; without it GGPT accuracy is not run")
+    p.add_argument("--checkpoint", default=None,
+                   help="GGPT checkpoint for the prior input (auc*_ggpt); default: the shipped weights")
+    p.add_argument("--checkpoint-baseline", default=None,
+                   help="GGPT checkpoint for the baseline input (auc*_ggpt_baseline); default: the shipped weights")
+    p.add_argument("--no-ggpt", action="store_true", help="skip GGPT accuracy (prior and baseline only)")
+    p.add_argument("--prior-profile", default="vggt",
+                   help="read prior_NAME.npz (vggt: prior.npz); e.g. pi3, mapanything")
+    p.add_argument("--xs-cache", default=None,
+                   help="folder that caches each scene's SfM X_s (read if there, written if not)")
     p.add_argument("--limit", type=int, default=None, help="at most this many scenes")
     p.add_argument("--xs", default="auto", choices=["auto", "sfm", "synthetic"],
                    help="X_s from the SfM stage, the synthetic stand-in, or SfM with synthetic fallback")

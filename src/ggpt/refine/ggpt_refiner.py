@@ -26,12 +26,13 @@ from torch import Tensor
 
 from ggpt.geometry.align import apply_sim3
 from ggpt.refine.align import align_prior_to_sfm, robust_umeyama
-from ggpt.refine.patches import Chunk, ChunkInput, PatchConfig, chunk_input, denormalize, inference_chunks, normalize, \
-    scene_std, training_chunk
+from ggpt.refine.patches import Chunk, ChunkInput, PatchConfig, chunk_half_width, chunk_input, denormalize, \
+    inference_chunks, normalize, scene_std, training_chunk
 from ggpt.refine.upsample import joint_bilateral_upsample
 from ggpt.types import Prior, Reconstruction, SfMResult
 
 Net = Callable[[Tensor, Tensor, Tensor, Tensor, Tensor], tuple[Tensor, Tensor]]
+INPUTS = ("prior", "baseline")
 
 
 @dataclass
@@ -48,6 +49,14 @@ class GGPTRefineConfig:
     upsample_sigma_frac: float = 0.02  # 3D range σ of that upsampling, as a fraction of R = 3 std(X_s)
     seed: int = 0  # anchor sampling
     device: str = "cpu"
+    input: str = "prior"  # the dense points the network refines: "prior" (X_d aligned to X_s, the paper) or
+    #   "baseline" (the classical baseline's output, ``refine.baseline``; the network learns a residual on it)
+
+    def __post_init__(self) -> None:
+        if self.input not in INPUTS:
+            raise ValueError(f"GGPTRefineConfig.input must be one of {INPUTS}, got {self.input!r}")
+        if self.dense_stride < 1:
+            raise ValueError(f"GGPTRefineConfig.dense_stride must be >= 1, got {self.dense_stride}")
 
 
 def average_overlaps(num_points: int, chunks: list[Chunk], preds: list[Tensor],
@@ -124,7 +133,7 @@ def _call(net: Net, inp: ChunkInput, device: str) -> tuple[Tensor, Tensor]:
 
 
 def refine_ggpt(prior: Prior, sfm: SfMResult, net: Net, config: GGPTRefineConfig = GGPTRefineConfig(),
-                colors: Tensor | None = None) -> Reconstruction:
+                colors: Tensor | None = None, dense: Tensor | None = None) -> Reconstruction:
     """Refine a prior with a GGPT network over patches.
 
     Args:
@@ -132,12 +141,16 @@ def refine_ggpt(prior: Prior, sfm: SfMResult, net: Net, config: GGPTRefineConfig
         sfm: X_s, its guidance map and mask, and cameras (in X_s's frame).
         net: the network (see the module docstring); put it in eval mode before calling.
         colors: (N, H, W, 3) RGB for the output, mid-grey if None.
+        dense: (N, H, W, 3) the input points if already computed (``dense_input(prior, sfm, config.input)``).
     Returns:
         a Reconstruction in X_s's frame with the SfM cameras; ``conf`` is the mean network confidence
-        (>= 1) where a chunk reached and 0 where the aligned prior was kept.
+        (>= 1) where a chunk reached and 0 where the input (aligned prior, or the baseline's output with
+        ``config.input == "baseline"``) was kept. An untrained network (zero last layer) returns its input.
     """
     n, h, w, _ = prior.points.shape
-    aligned = apply_sim3(align_prior_to_sfm(prior.points, sfm), prior.points)
+    aligned = dense_input(prior, sfm, config.input) if dense is None else dense
+    if aligned.shape != prior.points.shape:
+        raise ValueError(f"refine_ggpt: dense input {tuple(aligned.shape)} must match the prior {tuple(prior.points.shape)}")
     proc = network_pixels(n, h, w, config.dense_stride).reshape(-1)
     idx = proc.nonzero()[:, 0]
     dense = aligned.reshape(-1, 3)[idx]
@@ -161,6 +174,21 @@ def refine_ggpt(prior: Prior, sfm: SfMResult, net: Net, config: GGPTRefineConfig
         out, out_conf = _fill_off_grid(aligned, out, out_conf, proc.reshape(n, h, w), config.dense_stride, sigma)
     colors = torch.full((n, h, w, 3), 0.5) if colors is None else colors
     return Reconstruction(out, out_conf, sfm.cameras, colors, method="ggpt")
+
+
+def dense_input(prior: Prior, sfm: SfMResult, mode: str = "prior") -> Tensor:
+    """(N, H, W, 3) dense points the network refines, in X_s's frame.
+
+    "prior": X_d aligned to X_s (trimmed Umeyama over linked pixels); "baseline": the classical
+    baseline's refinement of the prior under X_s (``refine.baseline``).
+    """
+    if mode == "prior":
+        return apply_sim3(align_prior_to_sfm(prior.points, sfm), prior.points)
+    if mode == "baseline":
+        from ggpt.refine.baseline import BaselineConfig, refine_baseline
+
+        return refine_baseline(prior, sfm, BaselineConfig()).points
+    raise ValueError(f"dense_input: mode must be one of {INPUTS}, got {mode!r}")
 
 
 def network_pixels(n: int, h: int, w: int, stride: int) -> Tensor:
@@ -244,3 +272,159 @@ def make_training_sample(prior: Prior, sfm: SfMResult, gt_points: Tensor, valid:
     target = torch.cat([normalize(gt[chunk.dense_idx], chunk), torch.zeros(ng, 3)])
     target = torch.where(v[:, None], target, 0.0)
     return TrainingSample(inp.coords, inp.is_guidance, inp.link, inp.has_link, target, v, chunk.half_width)
+
+
+@dataclass
+class PreparedScene:
+    """A training scene aligned once, on a pixel grid, ready for cheap chunk sampling.
+
+    Everything is in X_s's frame. ``dense`` holds one (N, h, w, 3) map per input mode (the aligned
+    prior, and the baseline's output when prepared), on the grid of every ``grid_stride``-th pixel
+    in x and y of the working image (pixel (0, 0) top-left is on the grid).
+
+    Attributes:
+        dense: mode -> (N, h, w, 3) input points.
+        gt: (N, h, w, 3) ground truth brought into X_s's frame (similarity of the GT at valid
+            linked pixels onto their links, trimmed Umeyama); read where ``valid``.
+        valid: (N, h, w) bool, pixels with ground truth.
+        link: (N, h, w, 3) x_{d->s}; zero where not ``has_link``.
+        has_link: (N, h, w) bool.
+        guide: (M, 3) X_s (possibly a random subset of the full cloud, see ``num_guide_full``).
+        num_guide_full: M of the full cloud, to reproduce the inference guidance share.
+        grid_stride: the stride of the stored grid.
+        name: where it came from (for messages).
+    """
+
+    dense: dict[str, Tensor]
+    gt: Tensor
+    valid: Tensor
+    link: Tensor
+    has_link: Tensor
+    guide: Tensor
+    num_guide_full: int
+    grid_stride: int = 1
+    name: str = ""
+
+    def to_dict(self) -> dict:
+        return {k: getattr(self, k) for k in ("dense", "gt", "valid", "link", "has_link", "guide", "num_guide_full",
+                                              "grid_stride", "name")}
+
+
+def prepare_training_scene(prior: Prior, sfm: SfMResult, gt_points: Tensor, valid: Tensor,
+                           modes: tuple[str, ...] = ("prior",), grid_stride: int = 1, max_guide: int | None = None,
+                           name: str = "", seed: int = 0) -> PreparedScene | None:
+    """Align a scene once for training (None when fewer than 3 valid linked pixels tie GT to X_s).
+
+    Args:
+        prior: X_d (N, H, W, 3); sfm: X_s and its guidance map (same N, H, W).
+        gt_points: (N, H, W, 3) metric ground-truth points; valid: (N, H, W) bool.
+        modes: input modes to prepare ("prior", "baseline"; see ``dense_input``).
+        grid_stride: keep every s-th pixel in x and y (the sampler subsamples further).
+        max_guide: keep at most this many X_s points (random), None for all.
+    """
+    if gt_points.shape != prior.points.shape or valid.shape != prior.points.shape[:3]:
+        raise ValueError(f"prepare_training_scene{' ' + name if name else ''}: gt_points {tuple(gt_points.shape)} "
+                         f"and valid {tuple(valid.shape)} must match the prior's {tuple(prior.points.shape)}")
+    both = valid & sfm.guidance_mask
+    if int(both.sum()) < 3:
+        return None
+    gt = apply_sim3(robust_umeyama(gt_points[both], sfm.guidance[both]), gt_points)
+    s = grid_stride
+    dense = {m: dense_input(prior, sfm, m)[:, ::s, ::s].contiguous() for m in modes}
+    guide = sfm.points
+    if max_guide is not None and guide.shape[0] > max_guide:
+        g = torch.Generator().manual_seed(seed)
+        guide = guide[torch.randperm(guide.shape[0], generator=g)[:max_guide]]
+    has = sfm.guidance_mask[:, ::s, ::s].contiguous()
+    return PreparedScene(dense, torch.where(valid[..., None], gt, 0.0)[:, ::s, ::s].contiguous(),
+                         valid[:, ::s, ::s].contiguous(), torch.where(has[..., None], sfm.guidance[:, ::s, ::s], 0.0),
+                         has, guide.clone(), int(sfm.points.shape[0]), s, name)
+
+
+@dataclass
+class TrainingBatch:
+    """B training chunks concatenated as the network takes them (``ChunkInput`` plus targets).
+
+    Attributes:
+        coords, is_guidance, link, has_link, offsets: the network input (see ``ChunkInput``).
+        target: (P, 3) ground truth in each chunk's unit cube; zero where not ``valid``.
+        valid: (P,) bool, dense points with ground truth (guidance points have none).
+        scale: (P,) float, each point's chunk half-width r over the scene's nominal half-width
+            (1 unless the chunk shrank): multiplying unit-cube errors by it measures them in units
+            of the scene's nominal chunk (2 x 0.2 x 3 std(X_s)), whatever the chunk's size and the
+            prior's units.
+        half_width: (B,) r of each chunk in X_s's units.
+    """
+
+    coords: Tensor
+    is_guidance: Tensor
+    link: Tensor
+    has_link: Tensor
+    offsets: Tensor
+    target: Tensor
+    valid: Tensor
+    scale: Tensor
+    half_width: Tensor
+
+    @property
+    def num_points(self) -> int:
+        return int(self.coords.shape[0])
+
+
+def sample_training_chunk(scene: PreparedScene, mode: str, generator: torch.Generator,
+                          config: PatchConfig = PatchConfig(), dense_stride: int = 6,
+                          max_guidance: int | None = 30_000) -> TrainingBatch | None:
+    """One random training chunk at the inference density, or None when no anchor qualifies.
+
+    Dense points are the pixels of one random phase of the ``dense_stride`` grid (as ``refine_ggpt``
+    with that stride sends through the network); guidance points are a random subset of X_s of the
+    share inference keeps (``max_guidance`` of the full cloud). The anchor is a random X_s point
+    (``patches.training_chunk``).
+
+    Args:
+        scene: a ``PreparedScene``; ``dense_stride`` must be a multiple of its ``grid_stride``.
+        mode: which input ("prior" or "baseline"); must be prepared.
+    """
+    if mode not in scene.dense:
+        raise ValueError(f"sample_training_chunk: {scene.name or 'scene'} has no {mode!r} input "
+                         f"(prepared: {sorted(scene.dense)})")
+    if dense_stride % scene.grid_stride:
+        raise ValueError(f"sample_training_chunk: dense stride {dense_stride} is not a multiple of the scene's grid "
+                         f"stride {scene.grid_stride}")
+    k = dense_stride // scene.grid_stride
+    py, px = (int(v) for v in torch.randint(k, (2,), generator=generator))
+    sl = (slice(None), slice(py, None, k), slice(px, None, k))
+    dense = scene.dense[mode][sl].reshape(-1, 3)
+    gt, valid = scene.gt[sl].reshape(-1, 3), scene.valid[sl].reshape(-1)
+    link, has = scene.link[sl].reshape(-1, 3), scene.has_link[sl].reshape(-1)
+    guide = scene.guide
+    keep = scene.num_guide_full if max_guidance is None else min(scene.num_guide_full, max_guidance)
+    share = keep / scene.num_guide_full
+    m = max(1, round(share * guide.shape[0]))
+    if m < guide.shape[0]:
+        guide = guide[torch.randperm(guide.shape[0], generator=generator)[:m]]
+    chunk = training_chunk(dense, guide, config, generator)
+    if chunk is None:
+        return None
+    inp = chunk_input([chunk], dense, link, has, guide)
+    ng = chunk.guide_idx.numel()
+    v = torch.cat([valid[chunk.dense_idx], torch.zeros(ng, dtype=torch.bool)])
+    target = torch.cat([normalize(gt[chunk.dense_idx], chunk), torch.zeros(ng, 3)])
+    target = torch.where(v[:, None], target, 0.0)
+    nominal = chunk_half_width(guide, config)
+    scale = torch.full((inp.coords.shape[0],), chunk.half_width / nominal)
+    return TrainingBatch(inp.coords, inp.is_guidance, inp.link, inp.has_link, inp.offsets, target.float(), v,
+                         scale, torch.tensor([chunk.half_width]))
+
+
+def collate(batches: list[TrainingBatch]) -> TrainingBatch:
+    """Concatenate single- or multi-chunk batches into one (offsets shifted)."""
+    if not batches:
+        raise ValueError("collate: no batches")
+    offsets, base = [], 0
+    for b in batches:
+        offsets.append(b.offsets + base)
+        base += b.num_points
+    cat = {k: torch.cat([getattr(b, k) for b in batches]) for k in
+           ("coords", "is_guidance", "link", "has_link", "target", "valid", "scale", "half_width")}
+    return TrainingBatch(offsets=torch.cat(offsets), **cat)

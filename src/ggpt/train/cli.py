@@ -1,0 +1,83 @@
+"""``ggpt train`` and ``python -m ggpt.train`` (also under ``torchrun --nproc_per_node K -m ggpt.train``)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", default="tiny", help="GGPTNet configuration (tiny, base)")
+    p.add_argument("--data", type=Path, required=True, help="training windows (`ggpt synth train --xs`)")
+    p.add_argument("--out", type=Path, required=True, help="run folder")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    p.add_argument("--input", default="prior", choices=["prior", "baseline", "mixed"],
+                   help="dense input: the aligned prior (paper), the classical baseline's output, or both")
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--steps", type=int, default=2000, help="optimiser steps in all")
+    p.add_argument("--chunks", type=int, default=2, help="chunks per micro-batch and process")
+    p.add_argument("--accum", type=int, default=1, help="micro-batches per optimiser step")
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--warmup", type=int, default=50)
+    p.add_argument("--clip", type=float, default=1.0)
+    p.add_argument("--lambda-id", type=float, default=0.1, help="λ_id, weight of the identity term")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--dev", nargs="*", type=Path, default=None,
+                   help="dev scene folders evaluated every --eval-every steps (needs --xs-cache)")
+    p.add_argument("--xs-cache", type=Path, default=None, help="cached X_s of the dev scenes")
+    p.add_argument("--eval-every", type=int, default=100)
+    p.add_argument("--ckpt-minutes", type=float, default=5.0)
+    p.add_argument("--ckpt-every", type=int, default=0, help="also checkpoint every N steps")
+    p.add_argument("--stop-after", type=int, default=None, help="end this session after N steps (resumable)")
+    p.add_argument("--threads", type=int, default=None, help="torch threads per process (default: free cores)")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="train GGPT on windows with real-SfM guidance (resumable, torchrun-ready)")
+    add_arguments(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ggpt.train import ddp
+    from ggpt.train.loop import TrainConfig, configure_threads, train
+
+    if args.threads is not None:
+        import torch
+
+        torch.set_num_threads(args.threads)
+        threads = args.threads
+    else:
+        threads = configure_threads(ddp.world_size())
+    if args.dev and args.xs_cache is None:
+        raise SystemExit("ggpt train: --dev needs --xs-cache (the dev scenes' cached X_s)")
+    cfg = TrainConfig(data=str(args.data), model=args.config, input=args.input, steps=args.steps, chunks=args.chunks,
+                      accum=args.accum, lr=args.lr, warmup=args.warmup, clip=args.clip, seed=args.seed,
+                      device=args.device, eval_every=args.eval_every if args.dev else 0,
+                      eval_data=[str(p) for p in args.dev or []], eval_xs_cache=str(args.xs_cache or ""),
+                      ckpt_minutes=args.ckpt_minutes, ckpt_every=args.ckpt_every)
+    cfg.loss.lambda_id = args.lambda_id
+    logging.getLogger(__name__).info("ggpt train: %d process(es) x %d thread(s)", ddp.world_size(), threads)
+    summary = train(cfg, args.out, resume=args.resume, stop_after=args.stop_after, progress=not args.no_progress)
+    if ddp.rank() == 0:
+        print(json.dumps({k: v for k, v in summary.items() if k != "best"} | {"best": summary["best"]}, default=str))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m ggpt.train", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    from ggpt.types import ValidationError
+
+    try:
+        return run(args)
+    except (ValidationError, FileNotFoundError) as exc:
+        print(f"ggpt train: error: {exc}", file=sys.stderr)
+        return 1

@@ -1,0 +1,387 @@
+"""The GGPT training loop: Adam with warmup, cosine decay and clipping, accumulation, dev evaluation,
+checkpoints that resume exactly, a CSV log, a loss/AUC plot, data-parallel under torchrun.
+
+One optimiser step = ``accum`` micro-batches of ``chunks`` chunks each (per process). The draw of a
+micro-batch depends only on (seed, step, micro-batch, rank) and on the windows loaded at the last
+checkpoint, so a resumed run repeats the loss curve of an uninterrupted one.
+
+Loss (``ggpt.model.losses.ggpt_loss``, paper eq. 11-13) on errors in units of the scene's nominal
+chunk (2 x 0.2 x 3 std(X_s)): unit-cube errors times each chunk's r / r_nominal, so the scale
+depends neither on how far a chunk shrank nor on the prior's units. Means over points, so not on
+the chunk's size either.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+
+from ggpt.model.ggpt_net import GGPTNet
+from ggpt.model.losses import LossConfig, ggpt_loss
+from ggpt.refine.ggpt_refiner import TrainingBatch
+from ggpt.train.data import SamplingConfig, WindowSet
+from ggpt.train import ddp
+from ggpt.types import ValidationError
+
+log = logging.getLogger(__name__)
+
+STATE_FILE = "last.pt"
+LOG_FILE = "log.csv"
+DEV_FILE = "dev.csv"
+INPUT_CHOICES = ("prior", "baseline", "mixed")
+
+
+@dataclass
+class TrainConfig:
+    """Everything a run depends on (saved in the run folder; a resumed run keeps it)."""
+
+    data: str = ""
+    model: str = "tiny"
+    input: str = "prior"  # "prior", "baseline" or "mixed" (each chunk draws one of the two)
+    steps: int = 2000
+    chunks: int = 2  # chunks per micro-batch (per process)
+    accum: int = 1  # micro-batches per optimiser step
+    lr: float = 3e-4
+    min_lr_frac: float = 0.1  # cosine decay to lr * min_lr_frac at ``steps``
+    warmup: int = 50  # linear warmup steps
+    weight_decay: float = 0.0
+    clip: float = 1.0  # gradient norm clipping
+    loss: LossConfig = field(default_factory=lambda: LossConfig(alpha=0.2, lambda_id=0.1))
+    sampling: SamplingConfig = field(default_factory=SamplingConfig)
+    seed: int = 0
+    device: str = "cpu"
+    eval_every: int = 100  # steps between dev evaluations (0: never)
+    eval_data: list[str] = field(default_factory=list)  # dev scene folders
+    eval_xs_cache: str = ""  # where their cached X_s live (``synth.train_windows.cache_scene_xs``)
+    ckpt_minutes: float = 5.0  # wall minutes between checkpoints
+    ckpt_every: int = 0  # also every this many steps (0: only by time)
+
+    def modes(self) -> tuple[str, ...]:
+        return ("prior", "baseline") if self.input == "mixed" else (self.input,)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> TrainConfig:
+        from ggpt.refine.patches import PatchConfig
+
+        d = dict(d)
+        d["loss"] = LossConfig(**d["loss"])
+        s = dict(d["sampling"])
+        s["patches"] = PatchConfig(**s["patches"])
+        d["sampling"] = SamplingConfig(**s)
+        return cls(**d)
+
+
+def lr_at(step: int, cfg: TrainConfig) -> float:
+    """Learning rate of optimiser step ``step`` (0-based): linear warmup, then cosine to min_lr_frac."""
+    if step < cfg.warmup:
+        return cfg.lr * (step + 1) / cfg.warmup
+    t = min(1.0, (step - cfg.warmup) / max(1, cfg.steps - cfg.warmup))
+    return cfg.lr * (cfg.min_lr_frac + (1 - cfg.min_lr_frac) * 0.5 * (1 + math.cos(math.pi * t)))
+
+
+def batch_loss(net: torch.nn.Module, batch: TrainingBatch, cfg: TrainConfig) -> tuple[torch.Tensor, dict]:
+    """The scale-free loss of a batch and its terms (see the module docstring)."""
+    dev = torch.device(cfg.device)
+    x_hat, conf = net(batch.coords.to(dev), batch.is_guidance.to(dev), batch.link.to(dev), batch.has_link.to(dev),
+                      batch.offsets.to(dev))
+    s = batch.scale.to(dev)[:, None]
+    target, link = batch.target.to(dev) * s, batch.link.to(dev) * s
+    terms = ggpt_loss(x_hat * s, conf, target, batch.valid.to(dev), link, batch.has_link.to(dev), cfg.loss)
+    with torch.no_grad():
+        v = batch.valid.to(dev)
+        err_in = torch.linalg.vector_norm((batch.coords.to(dev) * s - target)[v], dim=1).mean()
+        err_out = torch.linalg.vector_norm((x_hat * s - target)[v], dim=1).mean()
+    return terms.total, {"loss": float(terms.total.detach()), "loss_conf": float(terms.conf.detach()),
+                         "loss_id": float(terms.identity.detach()),
+                         "err_in": float(err_in), "err_out": float(err_out), "conf_mean": float(conf.mean()),
+                         "points": batch.num_points}
+
+
+def step_generator(cfg: TrainConfig, step: int, micro: int, rank: int) -> torch.Generator:
+    """The sampling generator of one micro-batch: a function of (seed, step, micro, rank) only."""
+    return torch.Generator().manual_seed(((cfg.seed * 1_000_003 + step) * 97 + micro) * 131 + rank)
+
+
+class Run:
+    """A training run in a folder: state, logs, checkpoints.
+
+    Files: ``config.json`` (the ``TrainConfig``), ``last.pt`` (model, optimiser, step, windows in
+    use, log rows; written atomically), ``log.csv`` (one row per step), ``dev.csv`` (one row per
+    evaluation), ``best/`` (the best dev checkpoint, ``ggpt.model.checkpoint`` format, with
+    ``train.json``), ``curves.png``.
+    """
+
+    def __init__(self, out: str | Path, cfg: TrainConfig, resume: bool) -> None:
+        self.out = Path(out)
+        self.rank, self.world = ddp.rank(), ddp.world_size()
+        state_path = self.out / STATE_FILE
+        if resume and state_path.is_file():
+            self.state = torch.load(state_path, weights_only=False)
+            saved = TrainConfig.from_dict(self.state["config"])
+            if saved.data != cfg.data or saved.input != cfg.input or saved.model != cfg.model:
+                raise ValidationError(f"ggpt train --resume: {state_path} was a run on {saved.data} "
+                                      f"(model {saved.model}, input {saved.input}); got {cfg.data} "
+                                      f"(model {cfg.model}, input {cfg.input})")
+            # a resumed run may be extended, and evaluated or checkpointed at another cadence (none of
+            # which changes its training trajectory)
+            for key in ("steps", "eval_every", "eval_data", "eval_xs_cache", "ckpt_minutes", "ckpt_every", "device"):
+                setattr(saved, key, getattr(cfg, key))
+            self.cfg = saved
+        else:
+            if state_path.is_file() and self.rank == 0:
+                raise ValidationError(f"ggpt train: {state_path} exists; pass --resume to continue that run or "
+                                      f"choose another --out")
+            self.state = None
+            self.cfg = cfg
+        if self.rank == 0:
+            self.out.mkdir(parents=True, exist_ok=True)
+            (self.out / "config.json").write_text(json.dumps(self.cfg.to_dict(), indent=1))
+
+    def save(self, net, opt, step: int, windows: int, rows: list, dev_rows: list, best: dict, hours: float) -> None:
+        if self.rank != 0:
+            return
+        state = {"config": self.cfg.to_dict(), "model": net.state_dict(), "optimizer": opt.state_dict(),
+                 "step": step, "windows": windows, "rows": rows, "dev_rows": dev_rows, "best": best,
+                 "hours": hours, "torch_rng": torch.get_rng_state()}
+        tmp = self.out / (STATE_FILE + ".tmp")
+        torch.save(state, tmp)
+        tmp.replace(self.out / STATE_FILE)
+        write_csv(self.out / LOG_FILE, rows)
+        write_csv(self.out / DEV_FILE, dev_rows)
+        plot_curves(self.out / "curves.png", rows, dev_rows)
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    if not rows:
+        return
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, keys)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def plot_curves(path: Path, rows: list[dict], dev_rows: list[dict]) -> None:
+    """Training loss (and its running mean) and dev AUC@5 against steps."""
+    if not rows:
+        return
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    steps = [r["step"] for r in rows]
+    loss = [r["loss"] for r in rows]
+    a.plot(steps, loss, lw=0.5, alpha=0.4, label="loss")
+    k = max(1, len(loss) // 20)
+    run = [sum(loss[max(0, i - k + 1):i + 1]) / len(loss[max(0, i - k + 1):i + 1]) for i in range(len(loss))]
+    a.plot(steps, run, label=f"running mean ({k})")
+    ratio = [r["err_out"] / max(r["err_in"], 1e-12) for r in rows]
+    a2 = a.twinx()
+    a2.plot(steps, ratio, color="tab:green", lw=0.5, alpha=0.5)
+    a2.set_ylabel("error out / in (train)", color="tab:green")
+    a.set_xlabel("step")
+    a.set_ylabel("loss")
+    a.legend(loc="upper right")
+    if dev_rows:
+        ds = [r["step"] for r in dev_rows]
+        for key in [k for k in dev_rows[0] if k.startswith("auc5_")]:
+            b.plot(ds, [r[key] for r in dev_rows], marker="o", label=key)
+        b.legend()
+    b.set_xlabel("step")
+    b.set_ylabel("dev AUC@5 cm (mean over scenes)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def train(cfg: TrainConfig, out: str | Path, resume: bool = False, stop_after: int | None = None,
+          progress: bool = True) -> dict:
+    """Train (or resume) a run; returns a summary (steps, hours, best dev numbers).
+
+    Args:
+        cfg: the run's configuration (a resumed run keeps its saved one, except steps and cadences).
+        out: the run folder.
+        stop_after: end this session after this many optimiser steps (a checkpoint is written),
+            as if the process were stopped there.
+    """
+
+    ddp.init()
+    run = Run(out, cfg, resume)
+    cfg = run.cfg
+    if cfg.input not in INPUT_CHOICES:
+        raise ValidationError(f"ggpt train: --input must be one of {INPUT_CHOICES}, got {cfg.input!r}")
+    torch.manual_seed(cfg.seed)
+    net = GGPTNet(cfg.model).to(cfg.device)
+    opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    data = WindowSet(cfg.data, cfg.sampling)
+    step, rows, dev_rows, best, hours = 0, [], [], {}, 0.0
+    windows = len(data.scenes)
+    if run.state is not None:
+        net.load_state_dict(run.state["model"])
+        opt.load_state_dict(run.state["optimizer"])
+        step, windows = run.state["step"], run.state["windows"]
+        rows, dev_rows, best, hours = run.state["rows"], run.state["dev_rows"], run.state["best"], run.state["hours"]
+        torch.set_rng_state(run.state["torch_rng"])
+        log.info("resumed %s at step %d (%d windows)", out, step, windows)
+    ddp.broadcast_parameters(net)
+    evaluator = DevEvaluator(cfg) if (cfg.eval_every and cfg.eval_data and run.rank == 0) else None
+    if evaluator is not None and (not dev_rows or dev_rows[-1].get("scenes") != evaluator.names):
+        if dev_rows:
+            log.info("dev scenes changed (%s -> %s): evaluating at step %d", dev_rows[-1].get("scenes"),
+                     evaluator.names, step)
+            best = {}
+        dev_rows.append({"step": step, **evaluator.evaluate(net)})
+        best = _maybe_best(run, net, dev_rows[-1], best, step, hours, windows, data)
+    t_session, t_ckpt = time.time(), time.time()
+    bar = None
+    if progress and run.rank == 0:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cfg.steps, initial=step, desc="ggpt train", dynamic_ncols=True)
+    session_steps = 0
+    while step < cfg.steps:
+        t0 = time.perf_counter()
+        for g in opt.param_groups:
+            g["lr"] = lr_at(step, cfg)
+        net.train()
+        opt.zero_grad(set_to_none=True)
+        stats: dict = {}
+        for micro in range(cfg.accum):
+            batch = data.sample(cfg.chunks, cfg.modes(), step_generator(cfg, step, micro, run.rank), windows)
+            loss, st = batch_loss(net, batch, cfg)
+            (loss / cfg.accum).backward()
+            for k, v in st.items():
+                stats[k] = stats.get(k, 0.0) + v / (1 if k == "points" else cfg.accum)
+        ddp.average_gradients(net)
+        gnorm = float(torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.clip))
+        opt.step()
+        step += 1
+        session_steps += 1
+        dt = time.perf_counter() - t0
+        stats = ddp.average_stats(stats)
+        rows.append({"step": step, "lr": lr_at(step - 1, cfg), "grad_norm": gnorm, "seconds": dt,
+                     "points_per_s": stats["points"] * run.world / dt, **stats})
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(loss=f"{stats['loss']:.4f}", ratio=f"{stats['err_out'] / max(stats['err_in'], 1e-12):.3f}")
+        elapsed_h = hours + (time.time() - t_session) / 3600
+        if evaluator is not None and step % cfg.eval_every == 0:
+            dev_rows.append({"step": step, **evaluator.evaluate(net)})
+            log.info("dev at step %d: %s", step, {k: v for k, v in dev_rows[-1].items() if k != "step"})
+            best = _maybe_best(run, net, dev_rows[-1], best, step, elapsed_h, windows, data)
+        done = step >= cfg.steps or (stop_after is not None and session_steps >= stop_after)
+        due = (time.time() - t_ckpt) / 60 >= cfg.ckpt_minutes or (cfg.ckpt_every and step % cfg.ckpt_every == 0)
+        if due or done:
+            if not done:
+                windows = ddp.agree_windows(data.refresh() if run.rank == 0 else 0)
+                if run.rank != 0:
+                    data.refresh()
+            run.save(net, opt, step, windows, rows, dev_rows, best, elapsed_h)
+            t_ckpt = time.time()
+        if done:
+            break
+    if bar is not None:
+        bar.close()
+    hours += (time.time() - t_session) / 3600
+    ddp.barrier()
+    if run.rank == 0:
+        from ggpt.model.checkpoint import save_checkpoint
+
+        save_checkpoint(net, run.out / "final")
+        _write_train_json(run.out / "final", cfg, step, hours, windows, data, dev_rows[-1] if dev_rows else {})
+    return {"step": step, "hours": hours, "best": best, "windows": windows,
+            "final_loss": rows[-1]["loss"] if rows else None}
+
+
+def _write_train_json(folder: Path, cfg: TrainConfig, step: int, hours: float, windows: int, data: WindowSet,
+                      dev: dict) -> None:
+    info = {"input": cfg.input, "model": cfg.model, "steps": step, "hours": round(hours, 3),
+            "windows": data.names[:windows], "data": cfg.data, "dev": dev, "config": cfg.to_dict()}
+    (folder / "train.json").write_text(json.dumps(info, indent=1))
+
+
+def _maybe_best(run: Run, net, dev: dict, best: dict, step: int, hours: float, windows: int, data: WindowSet) -> dict:
+    """Keep ``best/`` at the evaluation with the highest dev AUC@5 of the run's GGPT inputs."""
+    key = dev_score(dev)
+    if key is None or (best and best.get("score", -1) >= key):
+        return best
+    from ggpt.model.checkpoint import save_checkpoint
+
+    save_checkpoint(net, run.out / "best")
+    _write_train_json(run.out / "best", run.cfg, step, hours, windows, data, dev)
+    return {"score": key, "step": step, **dev}
+
+
+def dev_score(dev: dict) -> float | None:
+    """The number ``best/`` maximises: the mean of the GGPT dev AUC@5 columns."""
+    vals = [v for k, v in dev.items() if k.startswith("auc5_ggpt") and isinstance(v, float)]
+    return sum(vals) / len(vals) if vals else None
+
+
+class DevEvaluator:
+    """Dev-split AUC@5/10 of the network through ``ggpt bench refine``'s code (``refine.bench``).
+
+    The scenes' X_s come from the cache (``synth.train_windows.cache_scene_xs``); the prior and
+    baseline columns are computed once.
+    """
+
+    def __init__(self, cfg: TrainConfig) -> None:
+        from ggpt.io.scene import read_scene
+        from ggpt.refine.bench import reference_rows
+        from ggpt.synth.train_windows import cached_xs_path, load_sfm
+
+        self.cfg = cfg
+        self.cases = []
+        for root in cfg.eval_data:
+            path = cached_xs_path(root, "vggt", cfg.eval_xs_cache)
+            if not path.is_file():
+                log.warning("dev evaluation: no cached X_s for %s (%s); skipped", root, path)
+                continue
+            scene = read_scene(root)
+            sfm = load_sfm(path)
+            row, baseline = reference_rows(scene, sfm)
+            self.cases.append((scene, sfm, row, baseline))
+        self.names = " ".join(str(Path(c[0].root).relative_to(Path(c[0].root).parents[1])) for c in self.cases)
+        if not self.cases:
+            raise ValidationError(f"ggpt train: none of the dev scenes {cfg.eval_data} has a cached X_s under "
+                                  f"{cfg.eval_xs_cache}")
+
+    def evaluate(self, net) -> dict:
+        from ggpt.refine.bench import bench_config, ggpt_rows
+
+        net.eval()
+        out: dict[str, float] = {}
+        for scene, sfm, ref, baseline in self.cases:
+            row = dict(ref)
+            row.update(ggpt_rows(scene, sfm, net, net, bench_config(), baseline, inputs=self.cfg.modes()))
+            for k, v in row.items():
+                if k.startswith("auc"):
+                    out[k] = out.get(k, 0.0) + v / len(self.cases)
+        net.train()
+        return {"scenes": self.names, **out}
+
+
+def configure_threads(processes: int) -> int:
+    """Torch threads for this process (``ggpt.runtime`` policy: processes x threads <= free cores)."""
+    try:
+        from ggpt.runtime import configure_threads as conf
+
+        return conf(processes)
+    except ImportError:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+        n = int(os.environ.get("OMP_NUM_THREADS", "0") or 0) or max(1, cores // processes)
+        torch.set_num_threads(n)
+        return n
