@@ -17,6 +17,7 @@ COMMAND_MODULES = [
     "ggpt.eval.cli",
     "ggpt.sfm.cli",
     "ggpt.synth.cli",
+    "ggpt.train.cli",
 ]
 BENCH_MODULES: list[str] = ["ggpt.matching.bench", "ggpt.sfm.bench", "ggpt.refine.bench"]
 
