@@ -1,7 +1,7 @@
 import numpy as np
 import torch
 
-from ggpt.sfm.acceptance import AcceptanceConfig, accept_ba, held_out_error
+from ggpt.sfm.acceptance import AcceptanceConfig, SparseEvidence, accept_ba, held_out_error, symmetric_epipolar_distance
 from ggpt.sfm.anchors import AnchorConfig, held_out_pixels, saliency, select_anchors
 from ggpt.sfm.bench import camera_errors
 from ggpt.sfm.bundle_adjustment import BAConfig, bundle_adjust
@@ -140,3 +140,75 @@ def test_ba_that_leaves_the_trust_region_around_the_prior_is_rejected():
     zoomed.intrinsics[:, :2, :2] *= 1.2
     ok, reason, info = accept_ba(heldout, prior, zoomed, views)
     assert not ok and "focal" in reason and abs(info["ba_focal_change"] - 0.2) < 0.01
+
+
+def _slow_symmetric_epipolar(pa, pb, F):
+    """One match at a time: the epipolar line of each point in the other view, point-line distance."""
+    F = F.numpy()
+    out = []
+    for a, b in zip(pa.numpy(), pb.numpy()):
+        xa, xb = np.append(a, 1.0), np.append(b, 1.0)
+        lb, la = F @ xa, F.T @ xb
+        out.append(0.5 * (abs(xb @ lb) / np.hypot(lb[0], lb[1]) + abs(xa @ la) / np.hypot(la[0], la[1])))
+    return np.array(out)
+
+
+def _evidence(cameras, views, num=200, noise_px=0.3, seed=0):
+    """Sparse matches of every pair: projections of points on the room's walls seen by both, plus noise."""
+    from ggpt.geometry.camera import project
+
+    g = torch.Generator().manual_seed(seed)
+    room = box_room(cameras=cameras)
+    pts = room.points.reshape(-1, 3)
+    pts = pts[torch.randperm(len(pts), generator=g)[:2000]]
+    pix, z = project(pts.expand(len(cameras), -1, -1), cameras.extrinsics, cameras.intrinsics)
+    pix = pix + noise_px * torch.randn(pix.shape, generator=g)
+    inside = (z > 0) & (pix[..., 0] > 0) & (pix[..., 1] > 0) & (pix[..., 0] < cameras.width - 1) & \
+        (pix[..., 1] < cameras.height - 1)
+    pairs = {}
+    for i, a in enumerate(views):
+        for b in views[i + 1:]:
+            both = (inside[a] & inside[b]).nonzero()[:num, 0]
+            pairs[(a, b)] = (pix[a, both].double(), pix[b, both].double())
+    return SparseEvidence(pairs)
+
+
+def test_symmetric_epipolar_distance_matches_the_slow_twin():
+    from ggpt.sfm.triangulation import fundamental_matrices
+
+    cams = box_cameras(3, 96, 72)
+    ev = _evidence(perturb_cameras(cams, rot_deg=2.0, trans=0.0), [0, 1, 2])
+    F = fundamental_matrices(cams)[0, 2]
+    pa, pb = ev.pairs[(0, 2)]
+    np.testing.assert_allclose(symmetric_epipolar_distance(pa, pb, F).numpy(), _slow_symmetric_epipolar(pa, pb, F),
+                               rtol=1e-9, atol=1e-9)
+
+
+def test_a_large_turn_is_accepted_only_when_independent_sparse_matches_confirm_it():
+    room = box_room(4, 96, 72, noise_px=0.3)
+    _, heldout, _ = _tracks(room, 128)
+    views = [0, 1, 2, 3]
+    truth = room.cameras
+    off = perturb_cameras(truth, rot_deg=0.0, trans=0.0)  # a prior 14 degrees off on view 2
+    off.extrinsics[2] = perturb_cameras(truth.subset([2]), rot_deg=14.0, trans=0.0, seed=3).extrinsics[0]
+    evidence = _evidence(truth, views)
+    calls = []
+
+    def lazy():
+        calls.append(1)
+        return evidence
+
+    assert not accept_ba(heldout, off, truth, views)[0]  # beyond the trust region, no evidence: rejected
+    ok, reason, info = accept_ba(heldout, off, truth, views, evidence=lazy)
+    assert ok and "confirmed" in reason and info["ba_move_confirmed"] == 1.0
+    ok, reason, _ = accept_ba(heldout, truth, off, views, evidence=lazy)  # BA turning the right cameras away
+    assert not ok and "not confirmed" in reason
+    few = SparseEvidence({k: (a[:10], b[:10]) for k, (a, b) in evidence.pairs.items()})
+    ok, reason, _ = accept_ba(heldout, off, truth, views, evidence=lambda: few)
+    assert not ok and "sparse matches to confirm" in reason
+    ok, reason, _ = accept_ba(heldout, off, truth, views, AcceptanceConfig(confirmed_rotation_change_deg=12.0),
+                              evidence=lazy)
+    assert not ok and "not confirmed" not in reason  # beyond what any evidence may confirm
+    assert len(calls) == 2
+    assert accept_ba(heldout, perturb_cameras(truth, rot_deg=1.0, trans=0.05), truth, views, evidence=lazy)[0]
+    assert len(calls) == 2  # inside the trust region the evidence is never computed

@@ -8,11 +8,19 @@ far the point reprojects from its observations. Cameras that agree with the imag
 that error smaller; BA is accepted only when it makes the error clearly smaller than the prior's
 cameras do, overall and in no view much larger, and when it stays within a trust region around
 the prior (``AcceptanceConfig``).
+
+A move beyond the trust region is not always wrong: a feed-forward prior can be more than 10
+degrees off on a real capture. Held-out tracks cannot tell, since they come from the same dense
+matcher as BA's (a coherent bias of the flows fits a wrong geometry as well as the right one),
+so such a move needs independent evidence: SIFT matches under a fundamental-matrix check (no
+prior, no flow), whose epipolar distances must fall under BA's cameras on every pair that turned
+that far (``confirm_move``).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import torch
 from torch import Tensor
@@ -34,6 +42,12 @@ class AcceptanceConfig:
     # deg and the focal by 21 %, pose AUC@5 67 -> 16); no feed-forward prior is that far off
     max_rotation_change_deg: float = 10.0  # largest change of any relative rotation
     max_focal_change: float = 0.10  # largest relative change of a focal length
+    # beyond max_rotation_change_deg, up to this, a move is accepted when independent sparse matches
+    # confirm it (``confirm_move``): on every pair that turned that far, at least confirm_min_matches
+    # SIFT matches whose median epipolar distance falls by confirm_gain under BA's cameras
+    confirmed_rotation_change_deg: float = 30.0
+    confirm_min_matches: int = 30
+    confirm_gain: float = 0.25
     min_gain: float = 0.1  # the median held-out error must fall by at least this fraction
     view_ratio: float = 2.0  # ... and no view's median error may grow beyond ratio x prior + slack
     view_slack_px: float = 0.5
@@ -93,21 +107,101 @@ def held_out_error(tracks: Tracks, cameras: Cameras, views: list[int]) -> HeldOu
     return HeldOutError(per_track, per_view)
 
 
+@dataclass
+class SparseEvidence:
+    """Matches of view pairs from a matcher that shares nothing with the dense flows or the prior.
+
+    Attributes:
+        pairs: {(a, b): (pixels in view a (M, 2), pixels in view b (M, 2))}, a < b, float64.
+    """
+
+    pairs: dict[tuple[int, int], tuple[Tensor, Tensor]]
+
+
+def sparse_evidence(gray: Tensor, views: list[int]) -> SparseEvidence:
+    """SIFT matches (mutual ratio test, fundamental-matrix MAGSAC) of every pair of ``views``.
+
+    Args:
+        gray: (N, H, W) gray images in [0, 1].
+    """
+    from ggpt.matching.sparse import consistent_matches, extract_features
+
+    feats = dict(zip(views, extract_features(gray[views])))
+    pairs = {}
+    for i, a in enumerate(views):
+        for b in views[i + 1:]:
+            pa, pb = consistent_matches(feats[a], feats[b])
+            if len(pa):
+                pairs[(a, b)] = (torch.from_numpy(pa).double(), torch.from_numpy(pb).double())
+    return SparseEvidence(pairs)
+
+
+def symmetric_epipolar_distance(pa: Tensor, pb: Tensor, F: Tensor) -> Tensor:
+    """(M,) mean distance (px) of each match to the other's epipolar line; x_bᵀ F x_a = 0.
+
+    Args:
+        pa, pb: (M, 2) pixels in views a and b; F: (3, 3) F[a, b] of ``fundamental_matrices``.
+    """
+    xa = torch.cat([pa, torch.ones_like(pa[:, :1])], 1).to(F.dtype)
+    xb = torch.cat([pb, torch.ones_like(pb[:, :1])], 1).to(F.dtype)
+    lb, la = xa @ F.T, xb @ F  # lines in view b of x_a, in view a of x_b
+    r = (xb * lb).sum(1).abs()
+    return 0.5 * (r / lb[:, :2].norm(dim=1) + r / la[:, :2].norm(dim=1))
+
+
+def confirm_move(evidence: SparseEvidence, prior: Cameras, adjusted: Cameras,
+                 moved: list[tuple[int, int]], config: AcceptanceConfig = AcceptanceConfig()
+                 ) -> tuple[bool, str, dict[str, float]]:
+    """Whether independent sparse matches say BA's large turns are right.
+
+    Every pair in ``moved`` (a < b) needs ``confirm_min_matches`` matches whose median epipolar
+    distance under BA's cameras is at most (1 - ``confirm_gain``) of the prior's.
+    """
+    from ggpt.sfm.triangulation import fundamental_matrices
+
+    F0, F1 = fundamental_matrices(prior), fundamental_matrices(adjusted)
+    info: dict[str, float] = {}
+    for a, b in moved:
+        pa, pb = evidence.pairs.get((a, b), (torch.zeros(0, 2), torch.zeros(0, 2)))
+        if len(pa) < config.confirm_min_matches:
+            return False, f"pair {a}-{b}: {len(pa)} sparse matches to confirm it (need {config.confirm_min_matches})", info
+        e0 = float(symmetric_epipolar_distance(pa, pb, F0[a, b]).median())
+        e1 = float(symmetric_epipolar_distance(pa, pb, F1[a, b]).median())
+        info[f"sparse_epipolar_{a}_{b}"] = e1
+        if not e1 <= (1.0 - config.confirm_gain) * e0:
+            return False, f"pair {a}-{b}: sparse epipolar distance {e0:.3g} px -> {e1:.3g} px", info
+    return True, f"{len(moved)} turned pair(s) confirmed by sparse matches", info
+
+
 def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int],
-              config: AcceptanceConfig = AcceptanceConfig()) -> tuple[bool, str, dict[str, float]]:
+              config: AcceptanceConfig = AcceptanceConfig(),
+              evidence: Callable[[], SparseEvidence] | None = None) -> tuple[bool, str, dict[str, float]]:
     """Compare the held-out error of the prior's and BA's cameras on the same tracks.
 
+    Args:
+        evidence: independent sparse matches, computed only when BA turned a relative rotation
+            beyond the trust region (without it, such a move is rejected).
     Returns:
         accepted, a one-line reason, and the numbers behind it (``heldout_prior_px``,
-        ``heldout_ba_px``, ``heldout_tracks``, ``worst_view``, ``worst_view_prior_px``, ``worst_view_ba_px``).
+        ``heldout_ba_px``, ``heldout_tracks``, ``worst_view``, ``worst_view_prior_px``, ``worst_view_ba_px``,
+        ``ba_move_confirmed``).
     """
     rot, _ = relative_pose_errors(adjusted.extrinsics[views], prior.extrinsics[views])
     move = float(rot.max()) if len(rot) else 0.0
     focal = float((adjusted.intrinsics[views, 0, 0] / prior.intrinsics[views, 0, 0] - 1).abs().max())
     info: dict[str, float] = {"ba_rotation_change_deg": move, "ba_focal_change": focal}
     if move > config.max_rotation_change_deg:
-        return False, (f"BA turned a relative rotation by {move:.3g} deg (more than "
-                       f"{config.max_rotation_change_deg:g} deg from the prior)"), info
+        beyond = (f"BA turned a relative rotation by {move:.3g} deg (more than "
+                  f"{config.max_rotation_change_deg:g} deg from the prior)")
+        if evidence is None or move > config.confirmed_rotation_change_deg:
+            return False, beyond, info
+        iu, ju = torch.triu_indices(len(views), len(views), offset=1)
+        moved = [(views[int(a)], views[int(b)]) for a, b, r in zip(iu, ju, rot)
+                 if float(r) > config.max_rotation_change_deg]
+        ok, why, more = confirm_move(evidence(), prior, adjusted, moved, config)
+        info.update(more, ba_move_confirmed=float(ok))
+        if not ok:
+            return False, f"{beyond}, not confirmed: {why}", info
     if focal > config.max_focal_change:
         return False, f"BA changed a focal length by {focal:.1%} (more than {config.max_focal_change:.0%})", info
     before, after = held_out_error(tracks, prior, views), held_out_error(tracks, adjusted, views)
@@ -128,4 +222,5 @@ def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int
     if float(worse[v]) > 0:
         return False, (f"view {v}: held-out error {float(before.per_view[v]):.3g} px -> "
                        f"{float(after.per_view[v]):.3g} px"), info
-    return True, f"held-out reprojection error {e0:.3g} px -> {e1:.3g} px", info
+    confirmed = f" ({move:.3g} deg turn confirmed by sparse matches)" if info.get("ba_move_confirmed") else ""
+    return True, f"held-out reprojection error {e0:.3g} px -> {e1:.3g} px{confirmed}", info

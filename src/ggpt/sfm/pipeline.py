@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
-from ggpt.sfm.acceptance import AcceptanceConfig, accept_ba
+from ggpt.sfm.acceptance import AcceptanceConfig, accept_ba, sparse_evidence
 from ggpt.sfm.anchors import AnchorConfig, held_out_pixels, saliency, select_anchors
 from ggpt.sfm.bundle_adjustment import BAConfig, bundle_adjust, weak_views
 from ggpt.sfm.guidance import guidance_maps
@@ -144,7 +144,8 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
     report.update(ba_iterations=ba.iterations, ba_refine_focal=bool(ba.info.get("refine_focal", False)))
     if not ba.converged:
         return prior.cameras, {**report, "ba_decision": "failed", "ba_reason": ba.message}
-    accepted, reason, numbers = accept_ba(heldout, prior.cameras, ba.cameras, included, config.acceptance)
+    accepted, reason, numbers = accept_ba(heldout, prior.cameras, ba.cameras, included, config.acceptance,
+                                          evidence=lambda: sparse_evidence(views.gray(), included))
     report.update(numbers)
     if not accepted:
         log.warning("bundle adjustment rejected (%s); keeping the prior's cameras", reason)
