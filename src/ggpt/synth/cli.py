@@ -33,11 +33,19 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "'dev' draws disjoint seeds: a set to tune thresholds on, never the evaluation splits")
     p.set_defaults(func=run_benchmark)
 
-    p = ss.add_parser("train", help="write indoor training sequences (4 to 16 views), sharded and resumable")
+    p = ss.add_parser("train", help="write training windows (indoor and object, 4 to 16 views, every prior profile) "
+                                    "with X_s from the real SfM stage cached beside each; sharded and resumable")
     p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--num", type=int, required=True, help="total number of sequences over all shards")
-    p.add_argument("--shard", default="0/1", help="K/M: make the sequences with index %% M == K")
-    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--num", type=int, required=True, help="total number of windows over all shards")
+    p.add_argument("--shard", default="0/1", help="K/M: make the windows with index %% M == K")
+    p.add_argument("--workers", type=int, default=1, help="processes (each runs the SfM stage on one thread)")
+    p.add_argument("--families", nargs="+", default=["indoor", "object"])
+    p.add_argument("--profiles", nargs="+", default=["vggt", "pi3", "mapanything"], choices=list(PROFILES))
+    p.add_argument("--views", nargs=2, type=int, default=[4, 16], metavar=("MIN", "MAX"))
+    p.add_argument("--no-xs", action="store_true", help="render only; no SfM X_s (the old indoor-only set)")
+    p.add_argument("--eval-scenes", nargs="*", type=Path, default=[],
+                   help="existing scene folders (dev split) whose X_s to cache too, under --xs-cache")
+    p.add_argument("--xs-cache", type=Path, default=None, help="cache folder for the --eval-scenes X_s")
     p.set_defaults(func=run_train)
 
     p = ss.add_parser("sample", help="write the small embedded sample scene (6 indoor views)")
@@ -88,31 +96,50 @@ def run_benchmark(args: argparse.Namespace) -> int:
 
 
 def run_train(args: argparse.Namespace) -> int:
+    from functools import partial
+
     from tqdm import tqdm
 
     from ggpt.synth.bench import make_train_sequence, train_jobs
+    from ggpt.synth.train_windows import cache_scene_xs, make_window, window_spec, write_plan
 
     try:
         k, m = (int(x) for x in args.shard.split("/"))
         assert 0 <= k < m
     except (ValueError, AssertionError):
         raise SystemExit(f"ggpt synth train: --shard {args.shard!r}: expected K/M with 0 <= K < M")
-    items = [(i, str(p)) for i, p in train_jobs(args.out, args.num, k, m)]
+    if args.eval_scenes and args.xs_cache is None:
+        raise SystemExit("ggpt synth train: --eval-scenes needs --xs-cache")
+    if args.no_xs:
+        items = [(i, str(p)) for i, p in train_jobs(args.out, args.num, k, m)]
+        work = make_train_sequence
+    else:
+        specs = [window_spec(i, tuple(args.families), tuple(args.profiles), *args.views) for i in range(args.num)]
+        write_plan(args.out, specs)
+        items = [s for s in specs if s.index % m == k]
+        work = partial(make_window, out=args.out)
     if args.workers <= 1:
+        import torch
+
+        torch.set_num_threads(1)
         for it in tqdm(items, desc=f"train shard {k}/{m}"):
-            make_train_sequence(it)
+            work(it)
+        for root in tqdm(args.eval_scenes, desc="eval X_s"):
+            cache_scene_xs(root, "vggt", args.xs_cache)
     else:
         import multiprocessing as mp
 
         from ggpt.synth.bench import _init_worker
 
         with mp.get_context("spawn").Pool(args.workers, initializer=_init_worker) as pool:
-            for _ in tqdm(pool.imap_unordered(make_train_sequence, items), total=len(items),
-                          desc=f"train shard {k}/{m}"):
+            for _ in tqdm(pool.imap_unordered(work, items), total=len(items), desc=f"train shard {k}/{m}"):
+                pass
+            for _ in pool.imap_unordered(partial(cache_scene_xs, profile="vggt", cache_root=args.xs_cache),
+                                         args.eval_scenes):
                 pass
             pool.close()
             pool.join()
-    print(f"{len(items)} sequences of shard {k}/{m} in {args.out}")
+    print(f"{len(items)} windows of shard {k}/{m} in {args.out}")
     return 0
 
 
