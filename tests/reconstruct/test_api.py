@@ -1,0 +1,131 @@
+"""``ggpt.reconstruct`` end to end on a tiny scene: outputs, the COLMAP model, resume, known cameras."""
+
+import json
+
+import numpy as np
+import pycolmap
+import pytest
+import torch
+
+import ggpt
+from ggpt.io.ply import read_ply
+from ggpt.io.prior import read_prior
+from ggpt.types import ValidationError
+
+from .conftest import WIDTH
+
+FAST = dict(prior="file", width=WIDTH, progress=False, refine="baseline")
+
+
+def test_reconstruct_writes_every_output_and_a_report(tiny_scene, tmp_path):
+    out = tmp_path / "out"
+    r = ggpt.reconstruct(tiny_scene, out, **FAST)
+    assert isinstance(r, ggpt.reconstruct.ReconstructResult) and r.cached == []
+    n, h, w = 3, 48, 64
+    for name in ("ff_points", "sfm_points", "ggpt_points", "prior", "refined", "depths", "cameras", "sparse",
+                 "images", "report", "metrics"):
+        assert r.paths[name].exists(), name
+    ff, refined = read_ply(out / "ff_points.ply"), read_ply(out / "ggpt_points.ply")
+    assert len(ff["x"]) == len(refined["x"]) == n * h * w and "confidence" in refined and "red" in refined
+    assert len(read_ply(out / "sfm_points.ply")["x"]) == len(r.sfm.points)
+    assert torch.equal(read_prior(out / "refined.npz").points, r.reconstruction.points)
+    d = np.load(out / "depths" / "000001.npy")
+    assert d.shape == (h, w) and np.isfinite(d).all() and (d > 0).all() and (out / "depths" / "000001.png").exists()
+    cams = json.loads((out / "cameras.json").read_text())["views"]
+    assert [c["original_size"] for c in cams] == [[128, 96]] * 3
+    # the refinement scores as ggpt eval scores it, and it beats nothing it should not: metrics are recorded
+    from ggpt.eval.cli import evaluate_file
+
+    assert evaluate_file(out / "refined.npz", tiny_scene)["auc10"] == pytest.approx(r.metrics["refined"]["auc10"])
+    assert set(json.loads((out / "metrics.json").read_text())) == {"prior", "refined"}
+    html = (out / "report.html").read_text()
+    assert html.count("data:image/png;base64,") >= 8 and "http://" not in html and "https://" not in html
+    assert "Against ground truth" in html and "auc5" in html
+    assert not list(out.glob(".*"))  # no temporary file or folder left behind
+
+
+def test_sparse_model_is_at_the_original_size_and_reprojects_under_1_5_px(tiny_scene, tmp_path):
+    r = ggpt.reconstruct(tiny_scene, tmp_path / "out", report=False, **FAST)
+    rec = pycolmap.Reconstruction(str(tmp_path / "out" / "sparse"))
+    assert rec.num_images() == 3 and rec.num_points3D() > 100
+    assert {(c.width, c.height) for c in rec.cameras.values()} == {(128, 96)}
+    images = {im.image_id: im for im in rec.images.values()}
+    for im in images.values():
+        assert (tmp_path / "out" / "images" / im.name).is_file()
+    errors = []
+    for pid in sorted(rec.point3D_ids())[::max(1, rec.num_points3D() // 300)]:  # ~300 tracks (slow per element)
+        p = rec.points3D[pid]
+        for el in p.track.elements:
+            im = images[el.image_id]
+            pose = im.cam_from_world() if callable(im.cam_from_world) else im.cam_from_world
+            uv = rec.cameras[im.camera_id].img_from_cam(pose * p.xyz)
+            errors.append(np.linalg.norm(np.asarray(uv)[:2] - im.points2D[el.point2D_idx].xy))
+    assert np.median(errors) < 1.5
+    # the same points by hand: ggpt's working-size cameras, pixel centre (0, 0), scaled by 2 with COLMAP's 0.5
+    E, K = r.sfm.cameras.extrinsics[r.sfm.obs_view], r.sfm.cameras.intrinsics[r.sfm.obs_view]
+    cam = (E[:, :3, :3] @ r.sfm.points[r.sfm.obs_point][..., None])[..., 0] + E[:, :3, 3]
+    uvw = (K @ cam[..., None])[..., 0]
+    pix = uvw[:, :2] / uvw[:, 2:]
+    twin = ((pix + 0.5) * 2 - (r.sfm.obs_pixel + 0.5) * 2).norm(dim=-1)
+    assert float(twin.median()) < 1.5
+
+
+def test_killed_between_stages_and_resumed_equals_an_uninterrupted_run(tiny_scene, tmp_path, monkeypatch):
+    whole = ggpt.reconstruct(tiny_scene, tmp_path / "whole", report=False, **FAST)
+
+    from ggpt import pipeline
+    from ggpt.refine import api as refine_api
+
+    real_refine = refine_api.refine
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt("killed during refinement")
+
+    monkeypatch.setattr(refine_api, "refine", killed)
+    with pytest.raises(KeyboardInterrupt):
+        ggpt.reconstruct(tiny_scene, tmp_path / "run", report=False, **FAST)
+    cache = tmp_path / "run" / "cache"
+    assert (cache / "prior.json").exists() and (cache / "grounding.json").exists()
+    assert not (cache / "refinement.json").exists() and not (tmp_path / "run" / "ggpt_points.ply").exists()
+
+    monkeypatch.setattr(refine_api, "refine", real_refine)
+    monkeypatch.setattr(pipeline, "ground", lambda *a, **k: pytest.fail("grounding ran again"))
+    resumed = ggpt.reconstruct(tiny_scene, tmp_path / "run", report=False, resume=True, **FAST)
+    assert resumed.cached == ["prior", "grounding"]
+    assert torch.equal(resumed.sfm.points, whole.sfm.points)
+    assert torch.allclose(resumed.reconstruction.points, whole.reconstruction.points, atol=1e-6, rtol=0)
+    assert torch.equal(resumed.reconstruction.cameras.extrinsics, whole.reconstruction.cameras.extrinsics)
+
+    # a changed option invalidates its stage and the later ones only
+    again = ggpt.reconstruct(tiny_scene, tmp_path / "run", report=False, resume=True, **{**FAST, "refine": "prior"})
+    assert again.cached == ["prior", "grounding"] and again.reconstruction.method == "prior"
+    monkeypatch.setattr(refine_api, "refine", lambda *a, **k: pytest.fail("refinement ran again"))
+    same = ggpt.reconstruct(tiny_scene, tmp_path / "run", report=False, resume=True, **{**FAST, "refine": "prior"})
+    assert same.cached == ["prior", "grounding", "refinement"]
+
+
+def test_known_poses_skip_ba_and_are_kept(tiny_scene, tmp_path):
+    poses = np.load(tiny_scene / "extrinsics.npy")
+    np.save(tmp_path / "poses.npy", poses)
+    r = ggpt.reconstruct(tiny_scene, tmp_path / "out", report=False, poses=tmp_path / "poses.npy", **FAST)
+    assert torch.allclose(r.sfm.cameras.extrinsics, torch.from_numpy(poses), atol=1e-5)
+    assert torch.allclose(r.prior.cameras.extrinsics, torch.from_numpy(poses))
+    assert r.sfm.ba_report.get("ba_decision") != "accepted"
+
+
+def test_refine_ggpt_without_weights_fails_before_anything_is_written(tiny_scene, tmp_path):
+    with pytest.raises(ValidationError, match="--refine ggpt needs GGPT weights"):
+        ggpt.reconstruct(tiny_scene, tmp_path / "out", **{**FAST, "refine": "ggpt"})
+    assert not (tmp_path / "out").exists()
+
+
+def test_simulated_prior_needs_ground_truth_and_file_prior_needs_a_file(tmp_path):
+    from .conftest import noise_image, write_png
+
+    for i in range(2):
+        write_png(tmp_path / "photos" / f"{i}.png", noise_image(64, 48, i))
+    with pytest.raises(ValidationError, match="simulated.*has none"):
+        ggpt.reconstruct(tmp_path / "photos", tmp_path / "out", **{**FAST, "prior": "simulated"})
+    with pytest.raises(ValidationError, match="no --prior-file given and no prior.npz"):
+        ggpt.reconstruct(tmp_path / "photos", tmp_path / "out", **FAST)
+    assert not (tmp_path / "out").exists()
