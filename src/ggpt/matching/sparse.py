@@ -37,6 +37,7 @@ class SparseConfig:
     """Options of the sparse warp correction."""
 
     max_features: int = 4000  # SIFT keypoints per view
+    contrast_threshold: float = 0.04  # OpenCV SIFT contrastThreshold (its default; 0.02 is COLMAP's peak threshold)
     ratio: float = 0.8  # Lowe's ratio test
     ransac_px: float = 1.5  # fundamental-matrix RANSAC threshold (working-resolution pixels)
     min_matches: int = 20  # consistent matches a pair needs to be corrected
@@ -80,7 +81,7 @@ def extract_features(gray: Tensor, config: SparseConfig = SparseConfig()) -> lis
     Args:
         gray: (N, H, W) gray images in [0, 1].
     """
-    sift = cv2.SIFT_create(nfeatures=config.max_features)
+    sift = cv2.SIFT_create(nfeatures=config.max_features, contrastThreshold=config.contrast_threshold)
     out = []
     for g in gray.detach().cpu().numpy():
         u8 = np.clip(np.round(g * 255), 0, 255).astype(np.uint8)
