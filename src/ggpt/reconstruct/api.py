@@ -47,6 +47,9 @@ class ReconstructConfig:
         device: where the prior backend and learned matchers run.
         width: working width (518, the paper's; smaller for quick looks).
         resume: reuse the finished stages in OUT/cache whose options did not change.
+        match, grounding: the matching stage's and the grounding rounds' options (``device`` follows
+            ``device`` unless set here).
+        colmap_max_points: points written to ``sparse/`` (a seeded subset of X_s; ``sfm_points.ply`` has all).
         report: write report.html.
         progress: a progress bar over the stages.
     """
@@ -65,7 +68,7 @@ class ReconstructConfig:
     resume: bool = False
     match: MatchConfig = field(default_factory=MatchConfig)
     grounding: GroundingConfig = field(default_factory=GroundingConfig)
-    colmap_max_points: int = 50000  # points in sparse/ (a seeded subset of X_s; sfm_points.ply has all)
+    colmap_max_points: int = 50000
     report: bool = True
     progress: bool = True
 
@@ -132,19 +135,20 @@ def reconstruct(input: str | Path, out: str | Path, config: ReconstructConfig | 
                       device=config.device)
     hit = cache.load("prior", key)
     if hit is not None:
-        prior, meta = C.prior_from(hit[0], source=backend), hit[1]
+        prior, meta = C.prior_from(hit[0], source=hit[1].get("source", backend)), hit[1]
         cached.append("prior")
     else:
         t0 = time.perf_counter()
         prior = run_prior(backend, prior_path, inputs, config)
-        meta = {"time_s": time.perf_counter() - t0}
+        meta = {"time_s": time.perf_counter() - t0, "source": prior.source}
         cache.save("prior", key, C.prior_arrays(prior), meta)
     timings["time_prior_s"] = meta["time_s"]
     bar.update()
 
     bar.set_description("grounding")
     sfm_config = sfm_config_for(inputs)
-    key = C.stage_key(key, match=config.match, sfm=sfm_config, grounding=config.grounding)
+    match = config.match if config.match.device != "cpu" else replace(config.match, device=config.device)
+    key = C.stage_key(key, match=match, sfm=sfm_config, grounding=config.grounding)
     hit = cache.load("grounding", key)
     if hit is not None:
         arrays, meta = hit
@@ -156,7 +160,7 @@ def reconstruct(input: str | Path, out: str | Path, config: ReconstructConfig | 
         from ggpt.sfm.masks import match_masks
 
         t0 = time.perf_counter()
-        g = ground(inputs.views, prior, config.match, sfm_config, config.grounding)
+        g = ground(inputs.views, prior, match, sfm_config, config.grounding)
         coverage = match_masks(g.matches, sfm_config.masks)[1].any(1).float().mean((1, 2)).numpy()
         sfm = g.sfm
         del g.matches
@@ -279,8 +283,9 @@ def run_prior(backend: str, path: Path | None, inputs: Inputs, config: Reconstru
     if len(prior) != len(v) or (prior.cameras.width, prior.cameras.height) != (v.width, v.height):
         raise ValidationError(f"--prior {backend}: returned {len(prior)} maps of {prior.cameras.width}x"
                               f"{prior.cameras.height}; expected {len(v)} of {v.width}x{v.height}")
+    source = prior.source or backend
     prior = apply_known_cameras(prior, inputs.intrinsics, inputs.poses)
-    prior.source = backend
+    prior.source = source  # what the backend says of itself (the report shows it)
     return prior
 
 

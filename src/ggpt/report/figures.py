@@ -80,7 +80,7 @@ def per_view_bars(names: list[str], series: dict[str, np.ndarray], ylabel: str) 
         ax.bar(x + (j - (k - 1) / 2) * width, values, width, label=label)
     ax.set_xticks(x, names, rotation=45 if n > 6 else 0, ha="right" if n > 6 else "center", fontsize=8)
     ax.set_ylabel(ylabel)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="lower right", bbox_to_anchor=(1, 1), ncol=k, frameon=False)
     return png_base64(fig)
 
 
@@ -108,7 +108,8 @@ def error_maps_figure(before: np.ndarray, after: np.ndarray, names: list[str], v
     plt = _plt()
     n = len(names)
     before, after = _small(before), _small(after)
-    fig, axes = plt.subplots(2, n, figsize=(2.2 * n, 3.9), squeeze=False)
+    aspect = before.shape[1] / before.shape[2]
+    fig, axes = plt.subplots(2, n, figsize=(2.2 * n, 2 * 2.2 * aspect + 0.6), squeeze=False)
     im = None
     for j in range(n):
         for i, (maps, label) in enumerate(((before, "prior"), (after, "refined"))):
