@@ -354,6 +354,8 @@ class TrainingBatch:
             of the scene's nominal chunk (2 x 0.2 x 3 std(X_s)), whatever the chunk's size and the
             prior's units.
         half_width: (B,) r of each chunk in X_s's units.
+        center: (B, 3) each chunk's centre (its X_s anchor), so ``u * 2 r + (c - r)`` is in X_s's frame.
+        phase: (B, 2) long, the (y, x) phase of the dense-stride grid each chunk's pixels came from.
     """
 
     coords: Tensor
@@ -365,6 +367,8 @@ class TrainingBatch:
     valid: Tensor
     scale: Tensor
     half_width: Tensor
+    center: Tensor
+    phase: Tensor
 
     @property
     def num_points(self) -> int:
@@ -414,7 +418,8 @@ def sample_training_chunk(scene: PreparedScene, mode: str, generator: torch.Gene
     nominal = chunk_half_width(guide, config)
     scale = torch.full((inp.coords.shape[0],), chunk.half_width / nominal)
     return TrainingBatch(inp.coords, inp.is_guidance, inp.link, inp.has_link, inp.offsets, target.float(), v,
-                         scale, torch.tensor([chunk.half_width]))
+                         scale, torch.tensor([chunk.half_width]), chunk.center[None].float(),
+                         torch.tensor([[py * scene.grid_stride, px * scene.grid_stride]]))
 
 
 def collate(batches: list[TrainingBatch]) -> TrainingBatch:
@@ -426,5 +431,5 @@ def collate(batches: list[TrainingBatch]) -> TrainingBatch:
         offsets.append(b.offsets + base)
         base += b.num_points
     cat = {k: torch.cat([getattr(b, k) for b in batches]) for k in
-           ("coords", "is_guidance", "link", "has_link", "target", "valid", "scale", "half_width")}
+           ("coords", "is_guidance", "link", "has_link", "target", "valid", "scale", "half_width", "center", "phase")}
     return TrainingBatch(offsets=torch.cat(offsets), **cat)

@@ -26,6 +26,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--clip", type=float, default=1.0)
     p.add_argument("--lambda-id", type=float, default=0.1, help="λ_id, weight of the identity term")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--chunk-frac", type=float, default=0.2, help="chunk half-width r / R (paper 0.2)")
+    p.add_argument("--min-guidance", type=int, default=100, help="chunks with fewer X_s points are skipped (paper 100)")
     p.add_argument("--dev", nargs="*", type=Path, default=None,
                    help="dev scene folders evaluated every --eval-every steps (needs --xs-cache)")
     p.add_argument("--xs-cache", type=Path, default=None, help="cached X_s of the dev scenes")
@@ -44,6 +46,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ggpt.refine.patches import PatchConfig
     from ggpt.train import ddp
     from ggpt.train.loop import TrainConfig, configure_threads, train
 
@@ -62,8 +65,10 @@ def run(args: argparse.Namespace) -> int:
                       eval_data=[str(p) for p in args.dev or []], eval_xs_cache=str(args.xs_cache or ""),
                       ckpt_minutes=args.ckpt_minutes, ckpt_every=args.ckpt_every)
     cfg.loss.lambda_id = args.lambda_id
+    cfg.sampling.patches = PatchConfig(half_width_frac=args.chunk_frac, min_guidance=args.min_guidance)
     logging.getLogger(__name__).info("ggpt train: %d process(es) x %d thread(s)", ddp.world_size(), threads)
     summary = train(cfg, args.out, resume=args.resume, stop_after=args.stop_after, progress=not args.no_progress)
+    ddp.finish()
     if ddp.rank() == 0:
         print(json.dumps({k: v for k, v in summary.items() if k != "best"} | {"best": summary["best"]}, default=str))
     return 0

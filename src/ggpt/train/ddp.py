@@ -76,6 +76,15 @@ def agree_windows(n: int) -> int:
     return int(t)
 
 
+def gather_floats(x: float) -> list[float]:
+    """Every process's value of ``x``, in rank order (a one-element list without torchrun)."""
+    if not active():
+        return [x]
+    out = [torch.zeros(1, dtype=torch.float64) for _ in range(world_size())]
+    dist.all_gather(out, torch.tensor([x], dtype=torch.float64))
+    return [float(t) for t in out]
+
+
 def barrier() -> None:
     if active():
         dist.barrier()
@@ -84,3 +93,9 @@ def barrier() -> None:
 def parameter_checksum(net: torch.nn.Module) -> float:
     """Sum of all parameters in float64 (to compare processes)."""
     return float(sum(p.detach().double().sum() for p in net.parameters()))
+
+
+def finish() -> None:
+    """Leave the process group (end of a torchrun job)."""
+    if active():
+        dist.destroy_process_group()

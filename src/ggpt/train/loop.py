@@ -104,7 +104,7 @@ def batch_loss(net: torch.nn.Module, batch: TrainingBatch, cfg: TrainConfig) -> 
         err_out = torch.linalg.vector_norm((x_hat * s - target)[v], dim=1).mean()
     return terms.total, {"loss": float(terms.total.detach()), "loss_conf": float(terms.conf.detach()),
                          "loss_id": float(terms.identity.detach()),
-                         "err_in": float(err_in), "err_out": float(err_out), "conf_mean": float(conf.mean()),
+                         "err_in": float(err_in), "err_out": float(err_out), "conf_mean": float(conf.detach().mean()),
                          "points": batch.num_points}
 
 
@@ -296,13 +296,13 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, stop_after: i
     if bar is not None:
         bar.close()
     hours += (time.time() - t_session) / 3600
-    ddp.barrier()
+    checksums = ddp.gather_floats(ddp.parameter_checksum(net))
     if run.rank == 0:
         from ggpt.model.checkpoint import save_checkpoint
 
         save_checkpoint(net, run.out / "final")
         _write_train_json(run.out / "final", cfg, step, hours, windows, data, dev_rows[-1] if dev_rows else {})
-    return {"step": step, "hours": hours, "best": best, "windows": windows,
+    return {"step": step, "hours": hours, "best": best, "windows": windows, "checksums": checksums,
             "final_loss": rows[-1]["loss"] if rows else None}
 
 

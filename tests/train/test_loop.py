@@ -1,0 +1,114 @@
+import json
+import math
+import os
+import subprocess
+import sys
+from dataclasses import replace
+
+import pytest
+import torch
+
+from ggpt.refine.ggpt_refiner import PreparedScene, sample_training_chunk
+from ggpt.refine.patches import PatchConfig
+from ggpt.train.data import SamplingConfig, prepare_window
+from ggpt.train.loop import TrainConfig, batch_loss, lr_at, train
+
+SMALL = PatchConfig(half_width_frac=0.08, min_guidance=10)
+
+
+def _cfg(data, **kw) -> TrainConfig:
+    base = dict(data=str(data), model="tiny", input="mixed", steps=4, chunks=1, lr=1e-3, warmup=2,
+                sampling=SamplingConfig(patches=SMALL), eval_every=0, ckpt_minutes=1e9)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_lr_schedule_warmup_then_cosine():
+    cfg = TrainConfig(lr=1.0, warmup=4, steps=14, min_lr_frac=0.1)
+    assert [lr_at(s, cfg) for s in range(4)] == [0.25, 0.5, 0.75, 1.0]
+    for s in range(4, 15):
+        t = (s - 4) / 10
+        assert math.isclose(lr_at(s, cfg), 0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * t)), rel_tol=1e-12)
+    assert math.isclose(lr_at(14, cfg), 0.1) and lr_at(100, cfg) == lr_at(14, cfg)
+
+
+def _scaled(prep: PreparedScene, k: float) -> PreparedScene:
+    return replace(prep, dense={m: v * k for m, v in prep.dense.items()}, gt=prep.gt * k, link=prep.link * k,
+                   guide=prep.guide * k)
+
+
+def test_loss_does_not_depend_on_the_prior_units_or_a_shrunk_chunk(train_data):
+    from ggpt.model.ggpt_net import GGPTNet
+
+    prep = prepare_window(train_data / "000000", "vggt")
+    torch.manual_seed(0)
+    net = GGPTNet("tiny")
+    torch.nn.init.normal_(net.head[-1].weight, std=1e-2)  # a network that moves points
+    cfg = _cfg(train_data)
+    a = sample_training_chunk(prep, "prior", torch.Generator().manual_seed(1), SMALL)
+    b = sample_training_chunk(_scaled(prep, 37.0), "prior", torch.Generator().manual_seed(1), SMALL)
+    assert torch.allclose(a.coords, b.coords, atol=1e-5)
+    la, sa = batch_loss(net, a, cfg)
+    lb, sb = batch_loss(net, b, cfg)
+    assert math.isclose(float(la.detach()), float(lb.detach()), rel_tol=5e-3) and sa["err_in"] > 0  # not 37x
+    # a chunk shrunk to fit max_points: errors are measured in the scene's nominal chunk, not its own
+    tight = replace(SMALL, max_points=a.num_points // 2)
+    c = sample_training_chunk(prep, "prior", torch.Generator().manual_seed(1), tight)
+    assert c is not None and float(c.scale[0]) < 1
+    r_nominal = float(c.half_width[0]) / float(c.scale[0])
+    v = c.valid
+    err_world = ((c.coords - c.target)[v] * 2 * float(c.half_width[0])).norm(dim=1).mean()
+    _, sc = batch_loss(GGPTNet("tiny"), c, cfg)  # untrained: x_hat = coords
+    assert math.isclose(sc["err_in"], float(err_world) / (2 * r_nominal), rel_tol=1e-4)
+
+
+def test_training_reduces_the_error_on_a_fixed_batch(train_data):
+    """Learning is wired: a few steps on one repeated chunk bring x_hat closer to the ground truth."""
+    from ggpt.model.ggpt_net import GGPTNet
+
+    prep = prepare_window(train_data / "000000", "vggt")
+    batch = sample_training_chunk(prep, "prior", torch.Generator().manual_seed(2), SMALL)
+    torch.manual_seed(0)
+    net = GGPTNet("tiny")
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    cfg = _cfg(train_data)
+    first = None
+    for _ in range(12):
+        loss, st = batch_loss(net, batch, cfg)
+        first = first or st
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    _, last = batch_loss(net, batch, cfg)
+    assert last["loss"] < first["loss"] and last["err_out"] < first["err_in"]
+
+
+def test_resumed_run_repeats_the_loss_curve(train_data, tmp_path):
+    straight = train(_cfg(train_data), tmp_path / "a", progress=False)
+    first = train(_cfg(train_data), tmp_path / "b", stop_after=2, progress=False)
+    assert first["step"] == 2
+    with pytest.raises(Exception, match="--resume"):
+        train(_cfg(train_data), tmp_path / "b", progress=False)
+    second = train(_cfg(train_data), tmp_path / "b", resume=True, progress=False)
+    assert second["step"] == 4
+    ra = torch.load(tmp_path / "a" / "last.pt", weights_only=False)["rows"]
+    rb = torch.load(tmp_path / "b" / "last.pt", weights_only=False)["rows"]
+    assert [r["loss"] for r in ra] == [r["loss"] for r in rb]
+    assert straight["checksums"] == second["checksums"]
+    assert (tmp_path / "b" / "log.csv").read_text().count("\n") == 5 and (tmp_path / "b" / "curves.png").is_file()
+    assert (tmp_path / "b" / "final" / "model.safetensors").is_file()
+
+
+def test_torchrun_two_processes_stay_in_sync(train_data, tmp_path):
+    out = tmp_path / "ddp"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "ggpt.train",
+           "--data", str(train_data), "--out", str(out), "--input", "mixed", "--steps", "3", "--chunks", "1",
+           "--threads", "1", "--no-progress", "--chunk-frac", "0.08", "--min-guidance", "10"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads([ln for ln in proc.stdout.splitlines() if ln.startswith("{")][-1])
+    a, b = summary["checksums"]
+    assert a == b  # identical parameters on both processes after 3 averaged steps
+    init = torch.load(out / "last.pt", weights_only=False)
+    assert init["step"] == 3 and len(init["rows"]) == 3
