@@ -19,19 +19,24 @@ def shipped_checkpoint(name: str = DEFAULT_NAME) -> Path | None:
     return root if (root / "model.safetensors").is_file() else None
 
 
-def shipped_card(name: str = DEFAULT_NAME) -> dict | None:
-    """The card of a shipped checkpoint, or None."""
-    root = shipped_checkpoint(name)
-    if root is None or not (root / "card.json").is_file():
+def _root() -> Path:
+    return Path(str(resources.files("ggpt") / "weights"))
+
+
+def shipped_card(name: str = DEFAULT_NAME, root: Path | None = None) -> dict | None:
+    """The card of a shipped checkpoint (under ``root``, default the package's), or None."""
+    folder = (root or _root()) / name
+    if not (folder / "model.safetensors").is_file() or not (folder / "card.json").is_file():
         return None
-    return json.loads((root / "card.json").read_text())
+    return json.loads((folder / "card.json").read_text())
 
 
-def shipped_checkpoint_for(input_mode: str) -> Path | None:
-    """The shipped checkpoint trained for an input ("prior" or "baseline", card ``inputs``), or None."""
-    root = Path(str(resources.files("ggpt") / "weights"))
-    for folder in sorted(p for p in root.iterdir() if p.is_dir()):
-        card = shipped_card(folder.name)
+def shipped_checkpoint_for(input_mode: str, root: Path | None = None) -> Path | None:
+    """The first shipped checkpoint (by name) whose card lists ``input_mode`` ("prior" or "baseline")
+    among its ``inputs``, or None."""
+    base = root or _root()
+    for folder in sorted(p for p in base.iterdir() if p.is_dir()):
+        card = shipped_card(folder.name, base)
         if card is not None and input_mode in card.get("inputs", []):
             return folder
     return None
