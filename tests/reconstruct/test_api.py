@@ -129,3 +129,20 @@ def test_simulated_prior_needs_ground_truth_and_file_prior_needs_a_file(tmp_path
     with pytest.raises(ValidationError, match="no --prior-file given and no prior.npz"):
         ggpt.reconstruct(tmp_path / "photos", tmp_path / "out", **FAST)
     assert not (tmp_path / "out").exists()
+
+
+def test_a_prior_that_registers_nothing_fails_cleanly_and_keeps_earlier_outputs(tiny_scene, tmp_path, monkeypatch):
+    import ggpt.prior
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "ggpt_points.ply").write_text("earlier result")
+
+    def registers_nothing(scene, **kwargs):
+        raise ValidationError("prior 'colmap': registered 0 of 3 views (000000, 000001, 000002); try a learned backend")
+
+    monkeypatch.setattr(ggpt.prior, "get_backend", lambda name: registers_nothing)
+    with pytest.raises(ValidationError, match="registered 0 of 3 views"):
+        ggpt.reconstruct(tiny_scene, out, **FAST)
+    assert (out / "ggpt_points.ply").read_text() == "earlier result"
+    assert not (out / "cache" / "prior.json").exists()

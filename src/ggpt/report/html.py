@@ -19,6 +19,7 @@ from ggpt.report import figures as F
 METRIC_KEYS = ("auc5", "auc10", "depth_rel", "depth_inlier_1.03", "pose_auc1", "pose_auc5", "pose_auc10",
                "median_error_cm")
 ERROR_VMAX_CM = 10.0
+STAGE_OF = {"matching": "grounding", "sfm": "grounding", "refine": "refinement"}  # timing name -> cached stage
 
 STYLE = """body{font-family:system-ui,sans-serif;margin:2em;max-width:1200px;color:#222}
 h1{font-size:1.5em}h2{font-size:1.15em;margin-top:1.6em;border-bottom:1px solid #ddd}
@@ -76,8 +77,8 @@ def build_report(result) -> str:
 
     timings = {k[5:-2]: float(v) for k, v in result.timings.items() if k.startswith("time_") and k != "time_total_s"}
     cached = set(result.cached)
-    rows = [{"stage": k, "seconds": v, "note": "from the cache" if k.split("_")[0] in cached or
-             (k == "refine" and "refinement" in cached) else ""} for k, v in timings.items()]
+    rows = [{"stage": k, "seconds": v, "note": "from the cache" if STAGE_OF.get(k, k) in cached else ""}
+            for k, v in timings.items()]
     parts.append("<h2>Timings</h2>" + _table(rows, ["stage", "seconds", "note"])
                  + _img(F.timings_figure(timings), "timings"))
 
