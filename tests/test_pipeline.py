@@ -35,6 +35,19 @@ def test_grounding_records_its_rounds_and_ba_decision():
     assert all(r["ba_reason"] for r in g.rounds)
 
 
+def test_a_round_with_enough_xs_coverage_is_the_last():
+    from ggpt.pipeline import GroundingConfig, ground
+
+    scene = resize_scene(read_scene(sample_dir()), 259)
+    eager = ground(scene.views, scene.prior, config=GroundingConfig(rematch_px=0.0, rematch_max_coverage=100.0))
+    first = eager.rounds[0]
+    assert first["ba_decision"] == "accepted" and 0 < first["xs_pixel_coverage"] < 100
+    assert len(eager.rounds) == 2  # accepted, and any coverage is "too little": a second round
+    once = ground(scene.views, scene.prior,
+                  config=GroundingConfig(rematch_px=0.0, rematch_max_coverage=first["xs_pixel_coverage"] - 1e-3))
+    assert len(once.rounds) == 1 and once.rounds[0]["xs_pixel_coverage"] == first["xs_pixel_coverage"]
+
+
 def test_grounded_start_is_on_bas_cameras_and_closer_to_the_truth():
     from ggpt.pipeline import grounded_start
     from ggpt.sfm.pipeline import run_sfm

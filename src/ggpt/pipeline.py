@@ -28,7 +28,11 @@ class GroundingConfig:
     """When matching is run again from BA's cameras (see ``ground``)."""
 
     max_rounds: int = 2
-    rematch_px: float = 2.0  # held-out error of the starting cameras above which matching starts again
+    rematch_px: float = 2.0  # held-out error of the starting cameras above which matching starts again ...
+    # ... when at most this share (percent) of the pixels got X_s. On the dev split a second round never
+    # changed the pose AUC (its BA was rejected as no better in every scene) and added coverage:
+    # indoor-8 37.6 -> 45.1 % and 22.3 -> 32.8 % for 41-54 s more, ring-8 4.8 -> 11.5 % and 5.1 -> 9.0 %
+    rematch_max_coverage: float = 15.0
 
 
 @dataclass
@@ -63,7 +67,9 @@ def ground(views: Views, prior: Prior, match: MatchConfig | None = None, sfm: Sf
     and X_s. When the starting cameras were more than ``rematch_px`` off on held-out tracks,
     matching starts again from the prior refined under that X_s (``grounded_start``). A round whose BA is
     not accepted ends the loop and keeps its starting (the last accepted) cameras, with its own
-    matches and X_s, which started closer than the round before.
+    matches and X_s, which started closer than the round before. A round whose X_s already covers
+    more than ``rematch_max_coverage`` percent of the pixels is the last: on the dev split another
+    round added coverage but never better cameras, at the full matching cost.
 
     Returns:
         Grounding; ``timings`` has ``time_matching_s`` and ``time_sfm_s`` summed over the rounds
@@ -84,10 +90,13 @@ def ground(views: Views, prior: Prior, match: MatchConfig | None = None, sfm: Sf
         rounds.append({"round": r, "ba_decision": rep.get("ba_decision"), "ba_reason": rep.get("ba_reason"),
                        "heldout_start_px": rep.get("heldout_prior_px"), "heldout_ba_px": rep.get("heldout_ba_px")})
         latest = (matches, res)  # a later round starts from accepted cameras and keeps them if its BA is not
-        if not res.ba_converged or not rep.get("heldout_prior_px", 0.0) > config.rematch_px:
+        coverage = float(res.guidance_mask.float().mean() * 100)
+        rounds[-1]["xs_pixel_coverage"] = coverage
+        if not res.ba_converged or not rep.get("heldout_prior_px", 0.0) > config.rematch_px \
+                or coverage > config.rematch_max_coverage:
             break
-        log.info("grounding: BA moved the cameras %.3g px -> %.3g px on held-out tracks; matching again from them",
-                 rep["heldout_prior_px"], rep["heldout_ba_px"])
+        log.info("grounding: BA moved the cameras %.3g px -> %.3g px on held-out tracks and X_s covers %.3g %% "
+                 "of the pixels; matching again from them", rep["heldout_prior_px"], rep["heldout_ba_px"], coverage)
         start = grounded_start(prior, res)
     matches, res = latest
     res.ba_converged = any(x["ba_decision"] == "accepted" for x in rounds)
