@@ -112,3 +112,25 @@ def test_torchrun_two_processes_stay_in_sync(train_data, tmp_path):
     assert a == b  # identical parameters on both processes after 3 averaged steps
     init = torch.load(out / "last.pt", weights_only=False)
     assert init["step"] == 3 and len(init["rows"]) == 3
+
+
+def test_dev_evaluation_runs_bench_code_and_an_untrained_network_scores_its_input(train_data, tmp_path):
+    import shutil
+
+    from ggpt.model.ggpt_net import GGPTNet
+    from ggpt.synth.train_windows import cached_xs_path
+    from ggpt.train.loop import DevEvaluator, dev_score
+
+    scene = train_data / "000000"
+    cache = tmp_path / "xs"
+    path = cached_xs_path(scene, "vggt", cache)
+    path.parent.mkdir(parents=True)
+    shutil.copyfile(scene / "xs_vggt.pt", path)
+    cfg = _cfg(train_data, input="baseline", eval_every=1, eval_data=[str(scene), str(tmp_path / "missing")],
+               eval_xs_cache=str(cache))
+    ev = DevEvaluator(cfg)
+    assert len(ev.cases) == 1  # the scene without a cached X_s is skipped
+    torch.manual_seed(0)
+    row = ev.evaluate(GGPTNet("tiny"))
+    assert row["auc5_ggpt_baseline"] == row["auc5_baseline"] and "auc5_ggpt" not in row
+    assert dev_score(row) == row["auc5_ggpt_baseline"]
