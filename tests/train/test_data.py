@@ -1,9 +1,19 @@
 import pytest
 import torch
 
-from ggpt.refine.ggpt_refiner import PreparedScene, collate, prepare_training_scene, sample_training_chunk
-from ggpt.refine.patches import PatchConfig, normalize
-from ggpt.train.data import GRID_STRIDE, SamplingConfig, WindowSet, prepare_window, window_items
+from ggpt.refine.ggpt_refiner import (
+    PreparedScene,
+    collate,
+    sample_training_chunk,
+)
+from ggpt.refine.patches import PatchConfig
+from ggpt.train.data import (
+    GRID_STRIDE,
+    SamplingConfig,
+    WindowSet,
+    prepare_window,
+    window_items,
+)
 
 
 def test_window_items_and_prepared_cache(train_data):

@@ -150,7 +150,8 @@ def refine_ggpt(prior: Prior, sfm: SfMResult, net: Net, config: GGPTRefineConfig
     n, h, w, _ = prior.points.shape
     aligned = dense_input(prior, sfm, config.input) if dense is None else dense
     if aligned.shape != prior.points.shape:
-        raise ValueError(f"refine_ggpt: dense input {tuple(aligned.shape)} must match the prior {tuple(prior.points.shape)}")
+        raise ValueError(f"refine_ggpt: dense input {tuple(aligned.shape)} must match the prior "
+                         f"{tuple(prior.points.shape)}")
     proc = network_pixels(n, h, w, config.dense_stride).reshape(-1)
     idx = proc.nonzero()[:, 0]
     dense = aligned.reshape(-1, 3)[idx]

@@ -114,7 +114,12 @@ def real_sfm(views, prior) -> tuple[SfMResult, float]:
 def make_window(spec: WindowSpec, out: str | Path) -> Path:
     """Render (unless done) window ``spec`` under ``out`` and cache its real-SfM X_s beside it."""
     from ggpt.io.scene import read_scene
-    from ggpt.synth.generate import is_done, prior_filename, render_sequence, write_sequence
+    from ggpt.synth.generate import (
+        is_done,
+        prior_filename,
+        render_sequence,
+        write_sequence,
+    )
 
     root = Path(out) / spec.name
     xs_path = root / xs_filename(spec.profile)

@@ -9,7 +9,6 @@ import sys
 from pathlib import Path
 
 
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", default="tiny", help="GGPTNet configuration (tiny, base)")
     p.add_argument("--data", type=Path, required=True, help="training windows (`ggpt synth train --xs`)")

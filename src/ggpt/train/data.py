@@ -20,8 +20,13 @@ from pathlib import Path
 
 import torch
 
-from ggpt.refine.ggpt_refiner import PreparedScene, TrainingBatch, collate, prepare_training_scene, \
-    sample_training_chunk
+from ggpt.refine.ggpt_refiner import (
+    PreparedScene,
+    TrainingBatch,
+    collate,
+    prepare_training_scene,
+    sample_training_chunk,
+)
 from ggpt.refine.patches import PatchConfig
 from ggpt.types import ValidationError
 
@@ -45,7 +50,8 @@ class SamplingConfig:
         if self.patches is None:
             self.patches = PatchConfig()
         if self.dense_stride % GRID_STRIDE:
-            raise ValueError(f"SamplingConfig.dense_stride must be a multiple of {GRID_STRIDE}, got {self.dense_stride}")
+            raise ValueError(f"SamplingConfig.dense_stride must be a multiple of {GRID_STRIDE}, "
+                             f"got {self.dense_stride}")
 
 
 def window_items(data: str | Path) -> list[tuple[Path, str]]:

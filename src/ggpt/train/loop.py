@@ -27,8 +27,8 @@ import torch
 from ggpt.model.ggpt_net import GGPTNet
 from ggpt.model.losses import LossConfig, ggpt_loss
 from ggpt.refine.ggpt_refiner import TrainingBatch
-from ggpt.train.data import SamplingConfig, WindowSet
 from ggpt.train import ddp
+from ggpt.train.data import SamplingConfig, WindowSet
 from ggpt.types import ValidationError
 
 log = logging.getLogger(__name__)
