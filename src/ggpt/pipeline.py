@@ -29,9 +29,10 @@ class GroundingConfig:
 
     max_rounds: int = 2
     rematch_px: float = 2.0  # held-out error of the starting cameras above which matching starts again ...
-    # ... when at most this share (percent) of the pixels got X_s. On the dev split a second round never
-    # changed the pose AUC (its BA was rejected as no better in every scene) and added coverage:
-    # indoor-8 37.6 -> 45.1 % and 22.3 -> 32.8 % for 41-54 s more, ring-8 4.8 -> 11.5 % and 5.1 -> 9.0 %
+    # ... when at most this share (percent) of the pixels got X_s. Dev split: on indoor-8 scenes 0-2
+    # (first-round coverage 22-64 %) the second round's BA was rejected as no better and the round
+    # only added coverage (37.6 -> 45.1 %, 22.3 -> 32.8 %) for 41-54 s more matching; on ring-8 scene 1
+    # (7 %) it lifted coverage to 35 % and pose AUC@5 from 73 to 91
     rematch_max_coverage: float = 15.0
 
 
@@ -69,7 +70,7 @@ def ground(views: Views, prior: Prior, match: MatchConfig | None = None, sfm: Sf
     not accepted ends the loop and keeps its starting (the last accepted) cameras, with its own
     matches and X_s, which started closer than the round before. A round whose X_s already covers
     more than ``rematch_max_coverage`` percent of the pixels is the last: on the dev split another
-    round added coverage but never better cameras, at the full matching cost.
+    round then added some coverage but no better cameras, at the full matching cost.
 
     Returns:
         Grounding; ``timings`` has ``time_matching_s`` and ``time_sfm_s`` summed over the rounds
