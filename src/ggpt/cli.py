@@ -19,7 +19,7 @@ COMMAND_MODULES = [
     "ggpt.synth.cli",
     "ggpt.train.cli",
 ]
-BENCH_MODULES: list[str] = ["ggpt.matching.bench", "ggpt.sfm.bench", "ggpt.refine.bench"]
+BENCH_MODULES: list[str] = ["ggpt.matching.bench", "ggpt.sfm.bench", "ggpt.refine.bench", "ggpt.model.bench"]
 
 
 def build_parser() -> argparse.ArgumentParser:
