@@ -79,7 +79,7 @@ def test_tiny_overfits_one_chunk():
     coords, is_guidance, link, has_link, x_gt = sheet_chunk()
     offsets = torch.tensor([len(coords)])
     dense = ~is_guidance
-    net = GGPTNet("tiny")
+    net = GGPTNet("tiny", activation_checkpointing=False)  # equal results (tested below), less work on small chunks
     # The confidence c grows as the fit improves and scales the gradients up with it; a short
     # one-cycle schedule ends before that makes Adam overshoot (40 steps: about 20x on several seeds).
     steps = 40
@@ -100,3 +100,24 @@ def test_tiny_overfits_one_chunk():
         opt.step()
         schedule.step()
     assert dense_error() < start / 10
+
+
+def test_checkpointed_sliced_head_matches_the_plain_forward(monkeypatch):
+    """Activation checkpointing and the head run on slices of rows give the plain outputs and gradients."""
+    coords, is_guidance, link, has_link, x_gt = sheet_chunk(900, 250)
+    offsets = torch.tensor([1150])
+    net = GGPTNet("tiny").train()
+    torch.nn.init.normal_(net.head[-1].weight, std=0.1)  # the zero-initialised last layer would stop the gradients
+    results = []
+    for enabled, head_rows in ((True, 256), (False, 1 << 30)):
+        monkeypatch.setattr(GGPTNet, "HEAD_ROWS", head_rows)
+        net.activation_checkpointing = enabled
+        torch.manual_seed(3)
+        x_hat, conf = net(coords, is_guidance, link, has_link, offsets)
+        ggpt_loss(x_hat, conf, x_gt, ~is_guidance, link, has_link).total.backward()
+        results.append((x_hat.detach(), conf.detach(), {n: p.grad.clone() for n, p in net.named_parameters()}))
+        net.zero_grad(set_to_none=True)
+    (xa, ca, ga), (xb, cb, gb) = results
+    assert torch.allclose(xa, xb, atol=1e-6) and torch.allclose(ca, cb, atol=1e-6)
+    assert all(torch.allclose(ga[n], gb[n], atol=1e-6) for n in ga)
+    assert ga["type_tokens.weight"].abs().sum() > 0 and ga["backbone.stem.0.weight"].abs().sum() > 0

@@ -107,3 +107,38 @@ def test_bad_inputs_fail_early():
     coord[5, 1] = float("nan")
     with pytest.raises(ValidationError, match="finite"):
         model(coord, feat, offset)
+
+
+def _train_step(model, coord, feat, offset, g_out, seed=7):
+    torch.manual_seed(seed)  # order shuffling and DropPath draw from the global generator
+    out = model(coord, feat, offset)
+    out.backward(g_out)
+    grads = {n: p.grad.clone() for n, p in model.named_parameters()}
+    grads["input"] = feat.grad.clone()
+    model.zero_grad(set_to_none=True)
+    feat.grad = None
+    return out.detach(), grads, {n: b.clone() for n, b in model.named_buffers()}
+
+
+def test_activation_checkpointing_keeps_outputs_gradients_and_running_stats():
+    """DropPath on, orders shuffled, BatchNorm in training: recomputation must not change any of it."""
+    cfg = PTv3Config(enc_depths=(1, 2), enc_channels=(16, 24), enc_heads=(2, 3), dec_depths=(1,),
+                     dec_channels=(16,), dec_heads=(2,), patch_size=32, drop_path=0.5)
+    model = PTv3(cfg, in_channels=5).train()
+    start = {k: v.clone() for k, v in model.state_dict().items()}
+    coord, feat, offset = surface_chunks([400, 300], 5)
+    feat.requires_grad_(True)
+    g_out = torch.randn(700, 16)
+    runs = []
+    for enabled in (True, False):
+        model.load_state_dict(start)
+        model.activation_checkpointing = enabled
+        runs.append(_train_step(model, coord, feat, offset, g_out))
+    (out_a, grads_a, bufs_a), (out_b, grads_b, bufs_b) = runs
+    assert torch.allclose(out_a, out_b, atol=1e-6)
+    assert all(torch.allclose(grads_a[n], grads_b[n], atol=1e-6) for n in grads_a)
+    assert all(torch.equal(bufs_a[n], bufs_b[n]) for n in bufs_a)
+    assert int(bufs_a["stem.1.num_batches_tracked"]) == 1  # updated once, not again by the recomputation
+    model.load_state_dict(start)
+    other_seed, _, _ = _train_step(model, coord, feat, offset, g_out, seed=8)
+    assert not torch.allclose(other_seed, out_a, atol=1e-3)  # the randomness the recomputation had to replay

@@ -100,8 +100,8 @@ class SerializedAttention(nn.Module):
         """
         c = feat.shape[1]
         h, k = self.num_heads, patches.patch_size
-        qkv = self.qkv(feat[patches.gather]).view(-1, k, 3, h, c // h).permute(2, 0, 3, 1, 4)
+        qkv = self.qkv(feat.index_select(0, patches.gather)).view(-1, k, 3, h, c // h).permute(2, 0, 3, 1, 4)
         out = F.scaled_dot_product_attention(qkv[0], qkv[1], qkv[2],
                                              dropout_p=self.attn_drop if self.training else 0.0)
-        out = out.transpose(1, 2).reshape(-1, c)[patches.restore]
+        out = out.transpose(1, 2).reshape(-1, c).index_select(0, patches.restore)
         return self.proj_drop(self.proj(out))

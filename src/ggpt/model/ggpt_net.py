@@ -24,7 +24,7 @@ from dataclasses import asdict, dataclass, field
 import torch
 from torch import Tensor, nn
 
-from ggpt.model.ptv3 import PTv3, PTv3Config, ptv3_config
+from ggpt.model.ptv3 import PTv3, PTv3Config, maybe_checkpoint, ptv3_config
 from ggpt.types import ValidationError
 
 
@@ -75,16 +75,21 @@ class GGPTNet(nn.Module):
 
     Args:
         config: ``GGPTConfig`` or a registered name ("base", "tiny").
+        activation_checkpointing: in training, recompute every backbone block and the head in the
+            backward pass instead of storing their activations (same outputs and gradients, a
+            fraction of the memory, about a third more forward work); no effect in eval or under
+            ``torch.no_grad()``. Not part of the checkpoint; set ``net.activation_checkpointing`` to change it.
     """
 
     DENSE, GUIDANCE = 0, 1
+    HEAD_ROWS = 8192  # the per-point head runs on slices of this many points (bounds its 2 x 256 activations)
 
-    def __init__(self, config: GGPTConfig | str = "base") -> None:
+    def __init__(self, config: GGPTConfig | str = "base", activation_checkpointing: bool = True) -> None:
         super().__init__()
         cfg = ggpt_config(config) if isinstance(config, str) else config
         self.config = cfg
         self.type_tokens = nn.Embedding(2, cfg.type_dim)
-        self.backbone = PTv3(cfg.backbone, cfg.embed_dim)
+        self.backbone = PTv3(cfg.backbone, cfg.embed_dim, activation_checkpointing)
         h = cfg.head_hidden
         self.head = nn.Sequential(nn.Linear(self.backbone.out_channels + cfg.embed_dim, h), nn.ReLU(inplace=True),
                                   nn.Linear(h, h), nn.ReLU(inplace=True), nn.Linear(h, 4))
@@ -125,8 +130,22 @@ class GGPTNet(nn.Module):
         self._check_inputs(coords, is_guidance, link, has_link)
         z = self.embed(coords, is_guidance, link, has_link)
         feat = self.backbone(coords, z, offsets)
-        out = self.head(torch.cat([feat, z], dim=1))
+        rows = self.HEAD_ROWS
+        out = torch.cat([maybe_checkpoint(self.activation_checkpointing, self.head, self._head, feat[a:a + rows],
+                                          z[a:a + rows]) for a in range(0, feat.shape[0], rows)])
         return coords + out[:, :3], torch.exp(out[:, 3]) + 1.0
+
+    @property
+    def activation_checkpointing(self) -> bool:
+        return self.backbone.activation_checkpointing
+
+    @activation_checkpointing.setter
+    def activation_checkpointing(self, value: bool) -> None:
+        self.backbone.activation_checkpointing = bool(value)
+
+    def _head(self, feat: Tensor, z: Tensor) -> Tensor:
+        """(P, V) backbone features and (P, embed_dim) embeddings -> (P, 4) [δ, c̃]."""
+        return self.head(torch.cat([feat, z], dim=1))
 
     @staticmethod
     def _check_inputs(coords: Tensor, is_guidance: Tensor, link: Tensor, has_link: Tensor) -> None:

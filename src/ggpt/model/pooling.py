@@ -117,4 +117,4 @@ class GridUnpool(nn.Module):
 
     def forward(self, coarse_feat: Tensor, skip_feat: Tensor, cluster: Tensor) -> Tensor:
         """Args: coarse_feat (M, C_in); skip_feat (N, C_skip); cluster (N,). Returns (N, C_out)."""
-        return self.proj(coarse_feat)[cluster] + self.proj_skip(skip_feat)
+        return self.proj(coarse_feat).index_select(0, cluster) + self.proj_skip(skip_feat)

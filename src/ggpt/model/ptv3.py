@@ -13,6 +13,14 @@ LayerNorm -> serialized patch attention -> DropPath residual, LayerNorm -> MLP -
 DropPath residual. Block i of a stage attends along serialization order i mod 4;
 the four orders are shuffled once per forward pass in training.
 
+Activation checkpointing (on by default, ``PTv3(..., activation_checkpointing=True)``): in
+training with gradients enabled the stem, every pooling, unpooling and block keeps only its
+inputs for the backward pass and runs its forward again there (``torch.utils.checkpoint``,
+non-reentrant; the random state is preserved so DropPath draws the same rows, and BatchNorm's
+running statistics are put back after the second run so they are updated once). Eval and
+``torch.no_grad()`` run everything directly. Outputs, gradients and running statistics are
+those of the plain forward pass.
+
 Differences from Pointcept's PTv3: the stem is an MLP (Linear -> BatchNorm ->
 GELU), as GGPT's supplementary states, not a 5x5x5 sparse conv; no spconv,
 torch-scatter or flash-attn, every op is plain PyTorch; coarse levels are
@@ -34,14 +42,17 @@ detail to pin it down; we keep its stated depths. Breakdown in ``model/README.md
 
 from __future__ import annotations
 
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field, replace
+from typing import Callable, Iterator
 
 import torch
 from torch import Tensor, nn
+from torch.utils.checkpoint import checkpoint
 
 from ggpt.model.attention import PatchIndex, SerializedAttention, build_patch_index
 from ggpt.model.pooling import GridPool, GridUnpool, grid_pool, segment_reduce
-from ggpt.model.serialization import MAX_DEPTH, ORDERS, Serialization, serialize, shuffle_orders
+from ggpt.model.serialization import MAX_DEPTH, ORDERS, serialize, shuffle_orders
 from ggpt.model.sparse_conv import NeighbourMap, SubMConv3d, build_neighbour_map
 from ggpt.types import ValidationError
 
@@ -108,7 +119,8 @@ class Point:
         batch: (P,) int64 batch element of each point, non-decreasing.
         offset: (B,) int64 cumulative point counts per element.
         feat: (P, C) features.
-        serial: codes and sort permutations under the forward pass's orders.
+        orders: the forward pass's serialization orders, in the sequence blocks use them.
+        order: (S, P) int64; ``order[s]`` sorts the points along ``orders[s]``.
         neighbours: the submanifold neighbour map, shared by all convs of the level.
         patches: cache of attention layouts keyed by (order index, patch size).
     """
@@ -118,7 +130,8 @@ class Point:
     batch: Tensor
     offset: Tensor
     feat: Tensor
-    serial: Serialization
+    orders: tuple[str, ...]
+    order: Tensor
     neighbours: NeighbourMap
     patches: dict[tuple[int, int], PatchIndex] = field(default_factory=dict, repr=False)
 
@@ -128,9 +141,9 @@ class Point:
 
     def patch_index(self, order_index: int, patch_size: int) -> PatchIndex:
         """Attention layout along order ``order_index mod S``, built once per level."""
-        key = (order_index % len(self.serial.orders), patch_size)
+        key = (order_index % len(self.orders), patch_size)
         if key not in self.patches:
-            self.patches[key] = build_patch_index(self.serial.order[key[0]], self.offset, patch_size)
+            self.patches[key] = build_patch_index(self.order[key[0]], self.offset, patch_size)
         return self.patches[key]
 
 
@@ -150,7 +163,7 @@ def make_point(coord: Tensor, grid: Tensor, batch: Tensor, offset: Tensor, feat:
         ``Point``.
     """
     serial = serialize(grid if serial_grid is None else serial_grid, batch, orders)
-    return Point(coord, grid, batch, offset, feat, serial, build_neighbour_map(grid, batch))
+    return Point(coord, grid, batch, offset, feat, serial.orders, serial.order, build_neighbour_map(grid, batch))
 
 
 def voxelize(coord: Tensor, grid_size: int) -> tuple[Tensor, Tensor]:
@@ -167,6 +180,33 @@ def voxelize(coord: Tensor, grid_size: int) -> tuple[Tensor, Tensor]:
     scale = grid_size << extra
     fine = (coord.clamp(0.0, 1.0).float() * scale).long().clamp_(0, scale - 1)  # float32: MPS has no float64
     return fine >> extra, fine
+
+
+@contextmanager
+def _buffers_restored(module: nn.Module) -> Iterator[None]:
+    """Put ``module``'s buffers (BatchNorm running statistics) back as they were on exit."""
+    saved = [(b, b.clone()) for b in module.buffers()]
+    try:
+        yield
+    finally:
+        with torch.no_grad():
+            for b, value in saved:
+                b.copy_(value)
+
+
+def maybe_checkpoint(enabled: bool, module: nn.Module, fn: Callable[..., Tensor], *args) -> Tensor:
+    """``fn(*args)``, recomputed in the backward pass when ``enabled`` and ``module`` trains with gradients.
+
+    Args:
+        enabled: the caller's activation-checkpointing switch.
+        module: the module ``fn`` runs; its training flag decides, and its buffers are restored after
+            the recomputation so that BatchNorm statistics move once per forward pass.
+        fn: a function of ``args`` returning one tensor.
+    """
+    if not (enabled and module.training and torch.is_grad_enabled()):
+        return fn(*args)
+    return checkpoint(fn, *args, use_reentrant=False,
+                      context_fn=lambda: (nullcontext(), _buffers_restored(module)))
 
 
 class DropPath(nn.Module):
@@ -212,14 +252,18 @@ class Block(nn.Module):
         self.mlp = nn.Sequential(nn.Linear(channels, hidden), nn.GELU(), nn.Linear(hidden, channels))
         self.drop_path = DropPath(drop_path)
 
-    def forward(self, point: Point) -> Point:
-        """Args: point with (P, C) features. Returns the level with new (P, C) features."""
-        x = point.feat
-        x = x + self.cpe_norm(self.cpe_linear(self.cpe_conv(x, point.neighbours)))
+    def forward(self, point: Point, activation_checkpointing: bool = False) -> Point:
+        """Args: point with (P, C) features; whether to recompute the block in the backward pass
+        (only in effect when training with gradients). Returns the level with new (P, C) features."""
         patches = point.patch_index(self.order_index, self.patch_size)
+        return point.with_feat(maybe_checkpoint(activation_checkpointing, self, self.residuals, point.feat,
+                                                point.neighbours, patches))
+
+    def residuals(self, x: Tensor, neighbours: NeighbourMap, patches: PatchIndex) -> Tensor:
+        """The three residual branches on (P, C) features; returns (P, C)."""
+        x = x + self.cpe_norm(self.cpe_linear(self.cpe_conv(x, neighbours)))
         x = x + self.drop_path(self.attn(self.norm1(x), patches))
-        x = x + self.drop_path(self.mlp(self.norm2(x)))
-        return point.with_feat(x)
+        return x + self.drop_path(self.mlp(self.norm2(x)))
 
 
 def _blocks(depth: int, channels: int, heads: int, drop: list[float], cfg: PTv3Config) -> nn.ModuleList:
@@ -233,12 +277,15 @@ class PTv3(nn.Module):
     Args:
         config: ``PTv3Config`` or a registered name ("base", "tiny").
         in_channels: C_in, width of the input point features.
+        activation_checkpointing: recompute each block in the backward pass when training (less
+            memory, same results); the attribute of that name can be changed later.
     """
 
-    def __init__(self, config: PTv3Config | str, in_channels: int) -> None:
+    def __init__(self, config: PTv3Config | str, in_channels: int, activation_checkpointing: bool = True) -> None:
         super().__init__()
         cfg = ptv3_config(config) if isinstance(config, str) else config
         self.config = cfg
+        self.activation_checkpointing = activation_checkpointing
         self.in_channels = in_channels
         enc_c, dec_c = cfg.enc_channels, cfg.dec_channels
         n = len(enc_c)
@@ -278,7 +325,9 @@ class PTv3(nn.Module):
         batch = torch.repeat_interleave(torch.arange(len(offset), device=coord.device), counts)
         orders = shuffle_orders(cfg.orders) if self.training and cfg.shuffle_orders else cfg.orders
         grid, fine = voxelize(coord, cfg.grid_size)
-        point = make_point(coord, grid, batch, offset, self.stem(feat), orders, serial_grid=fine)
+        ckpt = self.activation_checkpointing
+        point = make_point(coord, grid, batch, offset, maybe_checkpoint(ckpt, self.stem, self.stem, feat), orders,
+                           serial_grid=fine)
         parents: list[tuple[Point, Tensor]] = []
         for s, blocks in enumerate(self.enc):
             if s > 0:
@@ -288,14 +337,14 @@ class PTv3(nn.Module):
                     segment_reduce(point.coord, pooling.cluster, pooling.num_coarse, "mean"),
                     pooling.grid, pooling.batch,
                     torch.cumsum(torch.bincount(pooling.batch, minlength=len(offset)), 0),
-                    self.pools[s - 1](point.feat, pooling), orders)
+                    maybe_checkpoint(ckpt, self.pools[s - 1], self.pools[s - 1], point.feat, pooling), orders)
             for block in blocks:
-                point = block(point)
+                point = block(point, ckpt)
         for unpool, blocks in zip(self.unpools, self.dec):
             parent, cluster = parents.pop()
-            point = parent.with_feat(unpool(point.feat, parent.feat, cluster))
+            point = parent.with_feat(maybe_checkpoint(ckpt, unpool, unpool, point.feat, parent.feat, cluster))
             for block in blocks:
-                point = block(point)
+                point = block(point, ckpt)
         return point.feat
 
     def _check_inputs(self, coord: Tensor, feat: Tensor, offset: Tensor) -> None:

@@ -12,7 +12,9 @@ Forward and backward are written out by hand (``_SubMConvFn``): autograd would k
 (E, C_in) gathered rows for the backward pass and build a full-size zero gradient for
 each of the 26 per-offset slices. The hand-written backward keeps only the input rows,
 gathers again, and writes each offset's weight gradient and row gradients in place, so
-a conv stores O(N C_in) for the backward pass and its transient buffers are (E, C).
+a conv stores O(N C_in) for the backward pass. Pairs go through in runs of whole offset
+groups of about N pairs (one run on a sparse level, up to ~15 on a dense coarse one), so
+the transient buffers are O(N C) too, not O(E C).
 
 Several points may share a voxel (the finest level of a dense chunk). The conv
 then acts on the voxel means of the point features and gives every point the
@@ -51,25 +53,21 @@ class NeighbourMap:
     """Submanifold neighbourhoods of one level.
 
     Attributes:
-        index: (R, 27) int64 row of each neighbour, -1 where the voxel is empty.
-            Rows are points when ``point_voxel`` is None, else voxels.
+        num_rows: R, the rows the conv runs on: points when ``point_voxel`` is None, else voxels.
         point_voxel: (N,) int64 voxel of each point, or None when every point
             has a voxel of its own (then rows are points).
         out_rows, in_rows: (E,) int64 pairs of existing neighbours other than the
-            centre, grouped by offset.
+            centre, grouped by offset: row ``in_rows[e]`` is the neighbour of row ``out_rows[e]``
+            at the offset whose group holds e.
         splits: 28 boundaries into ``out_rows``; offset k owns ``splits[k]:splits[k+1]``
             (empty for the centre, k = 13).
     """
 
-    index: Tensor
+    num_rows: int
     point_voxel: Tensor | None
     out_rows: Tensor
     in_rows: Tensor
     splits: list[int]
-
-    @property
-    def num_rows(self) -> int:
-        return self.index.shape[0]
 
 
 def build_neighbour_map(grid: Tensor, batch: Tensor) -> NeighbourMap:
@@ -108,28 +106,32 @@ def build_neighbour_map(grid: Tensor, batch: Tensor) -> NeighbourMap:
     offset_id, out_rows = exists.nonzero(as_tuple=True)
     in_rows = index[out_rows, offset_id]
     splits = [0] + torch.cumsum(exists.sum(1), 0).tolist()
-    return NeighbourMap(index, point_voxel, out_rows, in_rows, splits)
+    return NeighbourMap(index.shape[0], point_voxel, out_rows, in_rows, splits)
 
 
 class _SubMConvFn(torch.autograd.Function):
     """out = rows @ W[13] + b + sum over pairs (o, i) of offset k: out[o] += rows[i] @ W[k].
 
     ``out_rows``/``in_rows`` are the (E,) pairs grouped by offset, ``splits`` the 28 group bounds.
+    Pairs are processed in runs of whole offset groups of at most max(R, ``MIN_RUN``) pairs, so the
+    transient gathered rows are about (R, C) however dense the level is.
     """
+
+    MIN_RUN = 1 << 16
 
     @staticmethod
     def forward(ctx, rows: Tensor, weight: Tensor, bias: Tensor | None, out_rows: Tensor, in_rows: Tensor,
                 splits: list[int]) -> Tensor:
         ctx.save_for_backward(rows, weight, out_rows, in_rows)
-        ctx.splits = splits
+        ctx.runs = _runs(splits, max(rows.shape[0], _SubMConvFn.MIN_RUN))
         ctx.has_bias = bias is not None
         out = rows @ weight[_CENTRE] if bias is None else torch.addmm(bias, rows, weight[_CENTRE])
-        if in_rows.numel():
-            gathered = rows.index_select(0, in_rows)  # (E, C_in), grouped by offset
-            products = gathered.new_empty(in_rows.shape[0], weight.shape[2])
-            for k, lo, hi in _groups(splits):
-                torch.mm(gathered[lo:hi], weight[k], out=products[lo:hi])
-            out.index_add_(0, out_rows, products)
+        for lo, hi, groups in ctx.runs:
+            gathered = rows.index_select(0, in_rows[lo:hi])
+            products = gathered.new_empty(hi - lo, weight.shape[2])
+            for k, a, b in groups:
+                torch.mm(gathered[a - lo:b - lo], weight[k], out=products[a - lo:b - lo])
+            out.index_add_(0, out_rows[lo:hi], products)
         return out
 
     @staticmethod
@@ -141,24 +143,37 @@ class _SubMConvFn(torch.autograd.Function):
         grad_weight = torch.zeros_like(weight) if need_weight else None
         if need_weight:
             torch.mm(rows.T, grad_out, out=grad_weight[_CENTRE])
-        if in_rows.numel() and (need_rows or need_weight):
-            grad_pairs = grad_out.index_select(0, out_rows)  # (E, C_out)
-            gathered = rows.index_select(0, in_rows) if need_weight else None
-            grad_gathered = grad_pairs.new_empty(in_rows.shape[0], rows.shape[1]) if need_rows else None
-            for k, lo, hi in _groups(ctx.splits):
+        for lo, hi, groups in ctx.runs if (need_rows or need_weight) else []:
+            grad_pairs = grad_out.index_select(0, out_rows[lo:hi])
+            gathered = rows.index_select(0, in_rows[lo:hi]) if need_weight else None
+            grad_gathered = grad_pairs.new_empty(hi - lo, rows.shape[1]) if need_rows else None
+            for k, a, b in groups:
                 if need_weight:
-                    torch.mm(gathered[lo:hi].T, grad_pairs[lo:hi], out=grad_weight[k])
+                    torch.mm(gathered[a - lo:b - lo].T, grad_pairs[a - lo:b - lo], out=grad_weight[k])
                 if need_rows:
-                    torch.mm(grad_pairs[lo:hi], weight[k].T, out=grad_gathered[lo:hi])
+                    torch.mm(grad_pairs[a - lo:b - lo], weight[k].T, out=grad_gathered[a - lo:b - lo])
             if need_rows:
-                grad_rows.index_add_(0, in_rows, grad_gathered)
+                grad_rows.index_add_(0, in_rows[lo:hi], grad_gathered)
         grad_bias = grad_out.sum(0) if ctx.has_bias and need_bias else None
         return grad_rows, grad_weight, grad_bias, None, None, None
 
 
-def _groups(splits: list[int]) -> list[tuple[int, int, int]]:
-    """(offset, lo, hi) of the non-empty pair groups."""
-    return [(k, lo, hi) for k, (lo, hi) in enumerate(zip(splits[:-1], splits[1:])) if hi > lo]
+def _runs(splits: list[int], budget: int) -> list[tuple[int, int, list[tuple[int, int, int]]]]:
+    """Consecutive non-empty offset groups packed into runs of at most ``budget`` pairs (or one group).
+
+    Returns:
+        per run, its pair range ``lo:hi`` and its groups ``(offset k, a, b)`` with ``lo <= a < b <= hi``.
+    """
+    runs: list[tuple[int, int, list[tuple[int, int, int]]]] = []
+    for k, (a, b) in enumerate(zip(splits[:-1], splits[1:])):
+        if b == a:
+            continue
+        if runs and b - runs[-1][0] <= budget:
+            lo, _, groups = runs[-1]
+            runs[-1] = (lo, b, groups + [(k, a, b)])
+        else:
+            runs.append((a, b, [(k, a, b)]))
+    return runs
 
 
 def submanifold_conv3d(feat: Tensor, nmap: NeighbourMap, weight: Tensor, bias: Tensor | None = None) -> Tensor:
