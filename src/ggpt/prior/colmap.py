@@ -1,0 +1,444 @@
+"""Prior backend ``colmap``: classical SfM (pycolmap) plus densified sparse depth; no weights, no GPU.
+
+1. The views are written at the working resolution (width 518) into a temporary folder: every
+   later stage works there, so cameras need no rescaling, and the originals (often not much
+   larger for the 4-50 photo captures ggpt targets) would cost SIFT time without changing
+   what the prior is used for.
+2. SIFT features (OpenCV, shared with ``ggpt.matching.sparse``) into a pycolmap database,
+   exhaustive matching with geometric verification, then mapping with one shared camera
+   (SIMPLE_PINHOLE with a refined focal length, or the given ``intrinsics`` held fixed): global
+   SfM (GLOMAP) first, incremental SfM when global leaves views out; the model with the most
+   registered views is kept. On hololens-8 window 00000 incremental mapping started from a
+   short-baseline pair and registered all 8 views with rotations off by up to 60 deg (pose
+   AUC@5 0), global mapping got the same views right (54); see ``ColmapConfig.mapper``.
+3. Views COLMAP left out are placed by PnP (RANSAC + refinement, fixed intrinsics) on their
+   verified matches to the model's 3D points; a view with too few such matches gets the pose of
+   the registered view it shares most matches with and a constant depth (lowest confidence).
+   Either way it is logged and recorded in ``ColmapReport`` and ``Prior.source``.
+4. Each view's dense point map comes from the sparse depths it observes, interpolated by the
+   edge-aware, plane-exact ``ggpt.prior._densify.densify_depth``; confidence falls with the
+   distance to the nearest sample.
+
+The output is ggpt's prior: world-to-camera extrinsics in COLMAP's (arbitrary similarity) frame,
+intrinsics with the top-left pixel centre at (0, 0) (COLMAP's 0.5 shift removed in
+``ggpt.io.colmap``), points (N, H, W, 3) and conf (N, H, W) >= 1 (1e-3 for views without depth).
+"""
+
+from __future__ import annotations
+
+import logging
+import tempfile
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ggpt.geometry.camera import depth_to_world
+from ggpt.io.colmap import COLMAP_PIXEL_SHIFT, cam_from_world, intrinsics_from_colmap
+from ggpt.io.images import write_image
+from ggpt.prior._densify import DensifyConfig, densify_depth
+from ggpt.types import Cameras, Prior, Scene, ValidationError
+
+log = logging.getLogger(__name__)
+
+FALLBACK_CONF = 1e-3  # confidence of a view that has a borrowed pose and no depth of its own
+
+
+@dataclass
+class ColmapConfig:
+    """Options of the ``colmap`` prior (COLMAP's defaults, relaxed for 4-16 sparse views)."""
+
+    mapper: str = "auto"  # "global" (GLOMAP), "incremental", or "auto": global, then incremental if views are missing
+    max_features: int = 8192  # SIFT keypoints per view (COLMAP's default)
+    sift_contrast: float = 0.01  # OpenCV contrastThreshold (0.02 / 3 layers = COLMAP's peak threshold 0.0067)
+    num_threads: int = 1  # pycolmap threads: 1 gives the same model every run (more: faster, not repeatable)
+    init_min_num_inliers: int = 30  # COLMAP: 100; weakly textured sparse views have fewer per pair
+    init_min_tri_angle: float = 8.0  # COLMAP: 16 deg; short baselines between neighbouring photos
+    abs_pose_min_num_inliers: int = 15  # COLMAP: 30
+    keep_two_view_tracks: bool = True  # more depth samples per view (COLMAP still filters them by angle)
+    max_reprojection_px: float = 2.0  # sparse points above this error give no depth sample
+    pnp_min_inliers: int = 15  # a left-out view needs this many PnP inliers to be placed by PnP
+    pnp_max_error_px: float = 4.0
+    seed: int = 0
+    densify: DensifyConfig = field(default_factory=DensifyConfig)
+
+
+@dataclass
+class ColmapReport:
+    """What the ``colmap`` prior did.
+
+    Attributes:
+        registered: names of the views COLMAP registered.
+        placed_by_pnp: names of left-out views posed by PnP on their matches (their inlier count).
+        borrowed_pose: left-out view -> the registered view whose pose (and depth) it took.
+        samples: number of sparse depth samples per view (name -> count).
+        num_points3d: 3D points of the kept model.
+        fixed_intrinsics: whether the given intrinsics were held fixed.
+        timings: seconds per step (features, matching, mapping, placing, densify).
+    """
+
+    registered: list[str]
+    placed_by_pnp: dict[str, int]
+    borrowed_pose: dict[str, str]
+    samples: dict[str, int]
+    num_points3d: int
+    fixed_intrinsics: bool
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def summary(self, num_views: int) -> str:
+        """One line, used as ``Prior.source``."""
+        out = f"colmap: {len(self.registered)}/{num_views} views registered, {self.num_points3d} points"
+        if self.placed_by_pnp:
+            out += "; placed by PnP: " + ", ".join(f"{k} ({v} inliers)" for k, v in self.placed_by_pnp.items())
+        if self.borrowed_pose:
+            out += "; pose borrowed: " + ", ".join(f"{k} <- {v}" for k, v in self.borrowed_pose.items())
+        return out
+
+
+def predict(scene: Scene, *, device: str = "cpu", intrinsics=None, config: ColmapConfig | None = None,
+            **options) -> Prior:
+    """The ``colmap`` prior of a scene (see the module docstring); ``device`` is ignored (CPU only).
+
+    Args:
+        scene: views at working resolution; ground truth, if any, is not read.
+        intrinsics: known K at working resolution, (3, 3) shared or (N, 3, 3); held fixed. None:
+            one shared SIMPLE_PINHOLE camera whose focal length COLMAP estimates.
+        config: options; keyword ``options`` override its fields (e.g. ``max_features=4000``).
+    Returns:
+        the prior; ``prior.source`` summarises the ``ColmapReport`` (see ``reconstruct``).
+    """
+    prior, _ = reconstruct(scene, intrinsics=intrinsics, config=config, **options)
+    return prior
+
+
+def reconstruct(scene: Scene, *, intrinsics=None, config: ColmapConfig | None = None,
+                **options) -> tuple[Prior, ColmapReport]:
+    """``predict`` that also returns the report of what was registered, placed and borrowed."""
+    import pycolmap
+
+    cfg = _config(config, options)
+    views = scene.views
+    n = len(views)
+    where = scene.root or "the scene"
+    K_given = _check_intrinsics(intrinsics, n, where)
+    pycolmap.set_random_seed(cfg.seed)
+    timings: dict[str, float] = {}
+    clock = time.perf_counter()
+
+    def lap(step: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        timings[step] = round(now - clock, 3)
+        clock = now
+
+    with tempfile.TemporaryDirectory(prefix="ggpt-colmap-") as tmp:
+        tmp = Path(tmp)
+        image_dir = tmp / "images"
+        names = [f"{i:06d}.png" for i in range(n)]  # COLMAP's names; mapped back to the views' names
+        for i in range(n):
+            write_image(image_dir / names[i], views.images[i])
+        db_path = tmp / "database.db"
+        _extract(db_path, image_dir, views.gray(), K_given, cfg)
+        lap("features")
+        _match(db_path, cfg)
+        lap("matching")
+        rec = _map(db_path, image_dir, tmp, n, K_given, cfg)
+        lap("mapping")
+        registered = {} if rec is None else {rec.images[i].name: rec.images[i] for i in rec.reg_image_ids()}
+        if len(registered) < 2:
+            missing = [views.names[i] for i in range(n) if names[i] not in registered]
+            raise ValidationError(
+                f"prior 'colmap' on {where}: COLMAP registered {len(registered)} of {n} views (needs at least 2); "
+                f"it could not place {', '.join(missing)}. The images may overlap too little or lack texture; "
+                "try a learned prior backend (--prior vggt, pi3, mapanything or da3)")
+        db = pycolmap.Database.open(db_path)
+        try:
+            result = _assemble(rec, db, registered, names, cfg)
+        finally:
+            db.close()
+        lap("placing")
+    ext, K, samples, placed, borrowed = result
+    report = ColmapReport(
+        registered=[views.names[i] for i in range(n) if names[i] in registered],
+        placed_by_pnp={views.names[i]: v for i, v in placed.items()},
+        borrowed_pose={views.names[i]: views.names[j] for i, j in borrowed.items()},
+        samples={views.names[i]: len(samples[i][1]) for i in range(n)},
+        num_points3d=rec.num_points3D(), fixed_intrinsics=K_given is not None)
+    for name in list(report.placed_by_pnp) + list(report.borrowed_pose):
+        log.warning("prior colmap: view %s was not registered by COLMAP (%s)", name,
+                    f"placed by PnP, {report.placed_by_pnp[name]} inliers" if name in report.placed_by_pnp
+                    else f"pose borrowed from {report.borrowed_pose[name]}, no depth of its own")
+    prior = _dense_prior(ext, K, samples, borrowed, views, cfg, report.summary(n))
+    lap("densify")
+    report.timings = timings
+    return prior, report
+
+
+def _config(config: ColmapConfig | None, options: dict) -> ColmapConfig:
+    cfg = config or ColmapConfig()
+    unknown = sorted(set(options) - set(cfg.__dataclass_fields__))
+    if unknown:
+        raise ValidationError(f"prior 'colmap': unknown options {unknown}; expected fields of ColmapConfig "
+                              f"({', '.join(sorted(cfg.__dataclass_fields__))})")
+    return replace(cfg, **options)
+
+
+def _check_intrinsics(intrinsics, n: int, where: str) -> np.ndarray | None:
+    """(N, 3, 3) float64 intrinsics from None, (3, 3) or (N, 3, 3)."""
+    if intrinsics is None:
+        return None
+    K = np.asarray(intrinsics.detach().cpu() if isinstance(intrinsics, torch.Tensor) else intrinsics, np.float64)
+    if K.shape == (3, 3):
+        K = np.broadcast_to(K, (n, 3, 3)).copy()
+    if K.shape != (n, 3, 3) or not np.isfinite(K).all() or (K[:, 0, 0] <= 0).any() or (K[:, 1, 1] <= 0).any():
+        raise ValidationError(f"prior 'colmap' on {where}: intrinsics of shape {K.shape}; expected finite (3, 3) or "
+                              f"({n}, 3, 3) with positive focal lengths, at the working resolution")
+    return K
+
+
+def _colmap_params(K: np.ndarray) -> list[float]:
+    """PINHOLE parameters (fx, fy, cx, cy) of a ggpt K, COLMAP's pixel centres."""
+    return [float(K[0, 0]), float(K[1, 1]), float(K[0, 2]) + COLMAP_PIXEL_SHIFT, float(K[1, 2]) + COLMAP_PIXEL_SHIFT]
+
+
+def _extract(db_path: Path, image_dir: Path, gray: torch.Tensor, K: np.ndarray | None, cfg: ColmapConfig) -> None:
+    """Images and cameras into a new database (pycolmap), SIFT features from ``ggpt.matching.sparse``.
+
+    OpenCV's SIFT at ``contrastThreshold`` 0.02 matches COLMAP's default peak threshold (0.02 / 3
+    octave layers = 0.0067) and cost about a fifth of COLMAP's CPU SIFT time (hololens-8 window
+    00000: 1.4 s against 6.3 s of CPU for 8 views) at the same registration and pose AUC; the
+    default 0.01 keeps more keypoints on weakly textured views (on the dev splits, with
+    ``init_min_num_inliers`` 30 and ``abs_pose_min_num_inliers`` 15, 49 of 64 views registered
+    against 46, and one scene more got a model).
+    """
+    import pycolmap
+
+    from ggpt.matching.sparse import SparseConfig, extract_features
+
+    reader = pycolmap.ImageReaderOptions()
+    shared = K is None or np.allclose(K, K[0])
+    if K is None:
+        reader.camera_model = "SIMPLE_PINHOLE"
+    else:
+        reader.camera_model = "PINHOLE"
+        reader.camera_params = ",".join(f"{p:.10g}" for p in _colmap_params(K[0]))
+    pycolmap.Database.open(db_path).close()  # import_images wants an existing database
+    mode = pycolmap.CameraMode.SINGLE if shared else pycolmap.CameraMode.PER_IMAGE
+    pycolmap.import_images(db_path, image_dir, camera_mode=mode, options=reader)
+    features = extract_features(gray, SparseConfig(max_features=cfg.max_features,
+                                                   contrast_threshold=cfg.sift_contrast))
+    db = pycolmap.Database.open(db_path)
+    try:
+        for image in db.read_all_images():
+            i = int(Path(image.name).stem)
+            if not shared:
+                cam = db.read_camera(image.camera_id)
+                cam.params = _colmap_params(K[i])
+                cam.has_prior_focal_length = True
+                db.update_camera(cam)
+            kp = features[i].keypoints.astype(np.float32) + np.float32(COLMAP_PIXEL_SHIFT)
+            db.write_keypoints(image.image_id, kp)
+            db.write_descriptors(image.image_id, pycolmap.FeatureDescriptors(
+                pycolmap.FeatureExtractorType.SIFT, root_sift_bytes(features[i].descriptors)))
+    finally:
+        db.close()
+
+
+def root_sift_bytes(descriptors: np.ndarray) -> np.ndarray:
+    """(P, 128) float SIFT descriptors as COLMAP stores them: L1-normalised, square-rooted (RootSIFT),
+    times 512, rounded and clipped to uint8."""
+    d = np.asarray(descriptors, np.float64).reshape(-1, 128)
+    d = np.sqrt(d / np.maximum(d.sum(1, keepdims=True), 1e-12))
+    return np.clip(np.round(d * 512), 0, 255).astype(np.uint8)
+
+
+def _match(db_path: Path, cfg: ColmapConfig) -> None:
+    import pycolmap
+
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.num_threads = cfg.num_threads
+    pycolmap.match_exhaustive(db_path, matching_options=matching, device=pycolmap.Device.cpu)
+
+
+def _map(db_path: Path, image_dir: Path, tmp: Path, n: int, K: np.ndarray | None, cfg: ColmapConfig):
+    """The model with the most registered views (global SfM first, incremental when views are missing)."""
+    import pycolmap
+
+    best = None
+    mappers = {"global": ["global"], "incremental": ["incremental"], "auto": ["global", "incremental"]}
+    if cfg.mapper not in mappers:
+        raise ValidationError(f"prior 'colmap': mapper {cfg.mapper!r}; expected one of {sorted(mappers)}")
+    for name in mappers[cfg.mapper]:
+        if name == "global":
+            models = pycolmap.global_mapping(db_path, image_dir, tmp / name, options=_global_options(K, cfg))
+        else:
+            models = pycolmap.incremental_mapping(db_path, image_dir, tmp / name, options=_incremental_options(K, cfg))
+        for rec in models.values():
+            if best is None or rec.num_reg_images() > best.num_reg_images():
+                best = rec
+        if best is not None and best.num_reg_images() == n:
+            break
+    return best
+
+
+def _global_options(K: np.ndarray | None, cfg: ColmapConfig):
+    import pycolmap
+
+    opt = pycolmap.GlobalPipelineOptions()
+    opt.num_threads = cfg.num_threads
+    opt.random_seed = cfg.seed
+    opt.min_model_size = 2
+    opt.mapper.num_threads = cfg.num_threads
+    opt.mapper.random_seed = cfg.seed
+    opt.mapper.global_positioning.use_gpu = False
+    opt.mapper.global_positioning.random_seed = cfg.seed
+    opt.mapper.rotation_averaging.random_seed = cfg.seed
+    ba = opt.mapper.bundle_adjustment
+    ba.ceres.use_gpu = False
+    ba.refine_principal_point = False
+    ba.refine_extra_params = False
+    ba.refine_focal_length = K is None
+    return opt
+
+
+def _incremental_options(K: np.ndarray | None, cfg: ColmapConfig):
+    import pycolmap
+
+    opt = pycolmap.IncrementalPipelineOptions()
+    opt.num_threads = cfg.num_threads
+    opt.random_seed = cfg.seed
+    opt.min_model_size = 2
+    opt.extract_colors = False
+    opt.mapper.init_min_num_inliers = cfg.init_min_num_inliers
+    opt.mapper.init_min_tri_angle = cfg.init_min_tri_angle
+    opt.mapper.abs_pose_min_num_inliers = cfg.abs_pose_min_num_inliers
+    opt.triangulation.ignore_two_view_tracks = not cfg.keep_two_view_tracks
+    opt.ba_local_function_tolerance = 1e-6  # DESIGN section 4: converged cost, a fraction of the time
+    opt.ba_global_function_tolerance = 1e-6
+    opt.ba_refine_principal_point = False
+    opt.ba_refine_extra_params = False
+    if K is not None:
+        opt.ba_refine_focal_length = False
+        opt.mapper.abs_pose_refine_focal_length = False
+        opt.mapper.abs_pose_refine_extra_params = False
+    return opt
+
+
+def _observations(rec, image, max_error: float) -> tuple[np.ndarray, np.ndarray]:
+    """Sparse samples of one registered image: pixels (P, 2) ggpt convention and their points (P, 3)."""
+    xy, xyz = [], []
+    for p2d in image.points2D:
+        if not p2d.has_point3D():
+            continue
+        p3d = rec.points3D[p2d.point3D_id]
+        if p3d.error > max_error:
+            continue
+        xy.append(p2d.xy)
+        xyz.append(p3d.xyz)
+    if not xy:
+        return np.zeros((0, 2)), np.zeros((0, 3))
+    return np.asarray(xy, np.float64) - COLMAP_PIXEL_SHIFT, np.asarray(xyz, np.float64)
+
+
+def _matches_to_model(db, rec, image_id: int, registered_ids: dict[int, int]) -> tuple[dict[int, int], np.ndarray, np.ndarray]:
+    """Verified matches of a left-out image to the model.
+
+    Returns:
+        inlier-match count per registered view index, and 2D-3D correspondences (M, 2) (COLMAP
+        pixels) and (M, 3), one per keypoint of the left-out image.
+    """
+    counts: dict[int, int] = {}
+    kp = db.read_keypoints(image_id)[:, :2]
+    found: dict[int, np.ndarray] = {}
+    for other_id, view in registered_ids.items():
+        if not db.exists_two_view_geometry(image_id, other_id):
+            continue
+        pairs = np.asarray(db.read_two_view_geometry(image_id, other_id).inlier_matches).reshape(-1, 2)
+        counts[view] = len(pairs)
+        other = rec.images[other_id]
+        for a, b in pairs:
+            p2d = other.point2D(int(b))
+            if p2d.has_point3D() and int(a) not in found:
+                found[int(a)] = rec.points3D[p2d.point3D_id].xyz
+    idx = np.fromiter(found, np.int64, len(found))
+    xyz = np.stack(list(found.values())) if found else np.zeros((0, 3))
+    return counts, kp[idx].astype(np.float64), xyz
+
+
+def _assemble(rec, db, registered: dict, names: list[str], cfg: ColmapConfig):
+    """Cameras and sparse samples of every view, left-out views placed by PnP or a borrowed pose."""
+    import pycolmap
+
+    n = len(names)
+    ext = np.zeros((n, 4, 4))
+    K = np.zeros((n, 3, 3))
+    samples: list[tuple[np.ndarray, np.ndarray]] = [(np.zeros((0, 2)), np.zeros((0, 3)))] * n
+    placed: dict[int, int] = {}
+    borrowed: dict[int, int] = {}
+    index = {name: i for i, name in enumerate(names)}
+    registered_ids = {img.image_id: index[name] for name, img in registered.items()}
+    for name, image in registered.items():
+        i = index[name]
+        ext[i] = cam_from_world(image)
+        K[i] = intrinsics_from_colmap(rec.cameras[image.camera_id])
+        samples[i] = _observations(rec, image, cfg.max_reprojection_px)
+    db_ids = {img.name: img.image_id for img in db.read_all_images()}
+    for i, name in enumerate(names):
+        if name in registered:
+            continue
+        image_id = db_ids[name]
+        camera = db.read_camera(db.read_image(image_id).camera_id)
+        shared = next(iter(registered.values()))
+        if not camera.has_prior_focal_length:  # no known K: take the model's estimated shared camera
+            camera = rec.cameras[shared.camera_id]
+        counts, xy, xyz = _matches_to_model(db, rec, image_id, registered_ids)
+        pose = None
+        if len(xy) >= cfg.pnp_min_inliers:
+            est = pycolmap.AbsolutePoseEstimationOptions()
+            est.ransac.max_error = cfg.pnp_max_error_px
+            ref = pycolmap.AbsolutePoseRefinementOptions()
+            ref.refine_focal_length = False
+            ref.refine_extra_params = False
+            pose = pycolmap.estimate_and_refine_absolute_pose(xy, xyz, camera, est, ref)
+        K[i] = intrinsics_from_colmap(camera)
+        if pose is not None and int(pose["num_inliers"]) >= cfg.pnp_min_inliers:
+            inl = np.asarray(pose["inlier_mask"], bool)
+            ext[i] = np.eye(4)
+            ext[i, :3] = pose["cam_from_world"].matrix()
+            samples[i] = (xy[inl] - COLMAP_PIXEL_SHIFT, xyz[inl])
+            placed[i] = int(inl.sum())
+        else:
+            reg = sorted(registered_ids.values())
+            j = max(reg, key=lambda v: (counts.get(v, 0), -abs(v - i)))
+            ext[i] = ext[j]
+            borrowed[i] = j
+    return ext, K, samples, placed, borrowed
+
+
+def _dense_prior(ext: np.ndarray, K: np.ndarray, samples, borrowed: dict[int, int], views, cfg: ColmapConfig,
+                 source: str) -> Prior:
+    """Densify every view's samples into depth and unproject with its camera.
+
+    A view without depth samples of its own (a borrowed pose, or no sparse point in front of it)
+    gets the median sample depth of the scene as a constant and confidence ``FALLBACK_CONF``.
+    """
+    n, h, w = len(views), views.height, views.width
+    depth = np.zeros((n, h, w), np.float32)
+    conf = np.full((n, h, w), FALLBACK_CONF, np.float32)
+    images = views.images.numpy()
+    z = [(xyz @ ext[i, :3, :3].T + ext[i, :3, 3])[:, 2] for i, (_, xyz) in enumerate(samples)]
+    own = [i not in borrowed and bool((z[i] > 0).any()) for i in range(n)]
+    for i in range(n):
+        if own[i]:
+            depth[i], conf[i] = densify_depth(samples[i][0], z[i], images[i], cfg.densify)
+    fallback = float(np.median(np.concatenate([z[i][z[i] > 0] for i in range(n) if own[i]])))
+    for i in range(n):
+        if not own[i]:
+            depth[i] = fallback
+    E = torch.from_numpy(ext)
+    Kt = torch.from_numpy(K)
+    points = depth_to_world(torch.from_numpy(depth).double(), E, Kt).float()
+    cams = Cameras(E.float(), Kt.float(), w, h, source="prior colmap")
+    return Prior(points, torch.from_numpy(conf), cams, source=source)
