@@ -6,7 +6,8 @@ Inference" at commit 094e6f06, ``mapanything/utils/image.py`` at commit ece46111
 - ``from mapanything.models import MapAnything``; ``MapAnything.from_pretrained("facebook/map-anything")``
   (``"facebook/map-anything-apache"`` for the Apache-2.0 weights).
 - Input: a list of view dicts ``{"img": (H, W, 3) in [0, 255], "intrinsics": (3, 3) optional}``
-  passed through ``mapanything.utils.image.preprocess_inputs`` (resize/crop, DINOv2 normalisation).
+  passed through ``mapanything.utils.image.preprocess_inputs`` (resize/crop, DINOv2 normalisation;
+  a tensor image whose maximum is <= 1 is taken as [0, 1], otherwise cast with ``.byte()``).
   This adapter resizes the views itself to 518 x (multiple of 14) and asks for
   ``resize_mode="fixed_size"`` at exactly that size, so nothing is cropped.
 - ``model.infer(views, ...)`` returns one dict per view with ``depth_z`` (1, H, W, 1) z-depth,
@@ -49,7 +50,8 @@ def predict(scene: Scene, *, device: str = "cpu", intrinsics=None, checkpoint: s
     K_known = as_intrinsics(intrinsics, n, "mapanything")
     model = load_pretrained("mapanything", models.MapAnything, checkpoint, device)
     size = patch_size(scene.views.width, scene.views.height, MODEL_WIDTH, PATCH)
-    images = model_images(scene.views.images, size).permute(0, 2, 3, 1) * 255.0  # (N, h, w, 3) in [0, 255]
+    # (N, h, w, 3) uint8: preprocess_inputs truncates float tensors above 1 with .byte(), so round here
+    images = (model_images(scene.views.images, size).permute(0, 2, 3, 1) * 255).round().to(torch.uint8)
     views = []
     for i in range(n):
         view = {"img": images[i]}
