@@ -3,7 +3,7 @@
 ```
 DIR/
   ff_points.ply      the prior's (feed-forward) dense cloud: colours + "confidence"
-  sfm_points.ply     X_s, the sparse grounded cloud, with colours
+  sfm_points.ply     X_s, the sparse grounded cloud, with colours and "confidence" = observations per point
   ggpt_points.ply    the refined dense cloud: colours + "confidence"
   prior.npz          the prior in the prior format (points, conf, extrinsics, intrinsics)
   refined.npz        the refinement in the same format (``ggpt eval DIR/refined.npz SCENE``)
@@ -12,7 +12,7 @@ DIR/
   sparse/            COLMAP model (cameras.bin, images.bin, points3D.bin) at the original resolution
   images/            the original images the model refers to (converted to 8-bit RGB PNG only where a
                      reader could get them wrong: EXIF rotation, 16-bit, grayscale, alpha, other formats)
-  guidance.npz, sfm.json   the SfM stage's arrays and summary (as ``ggpt sfm`` writes them)
+  sfm.json           what grounding did: BA's decision and reason, rounds, counts, coverage, timings
   metrics.json       with ground truth: the prior's and the refinement's metrics
   report.html        ``ggpt.report``
   cache/             the stage cache (``--resume``)
@@ -23,11 +23,10 @@ All clouds and cameras are in one frame: X_s's, which is the prior's frame (or t
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
+import torch
 from PIL import Image
 
 from ggpt.geometry.camera import scale_intrinsics, transform_points
@@ -42,8 +41,6 @@ COPY_AS_IS = (".jpg", ".jpeg", ".png")
 
 def write_outputs(result, colmap_max_points: int = 50000) -> dict[str, Path]:
     """Write every output of a ``ReconstructResult`` into ``result.out``; returns name -> path."""
-    from ggpt.sfm.cli import write_sfm
-
     out = Path(result.out)
     out.mkdir(parents=True, exist_ok=True)
     views, prior, rec, sfm = result.inputs.views, result.prior, result.reconstruction, result.sfm
@@ -56,17 +53,9 @@ def write_outputs(result, colmap_max_points: int = 50000) -> dict[str, Path]:
     with atomic_dir(out / "images") as tmp:
         names = [export_image(f, tmp) for f in result.inputs.files]
     paths["images"] = out / "images"
-    with tempfile.TemporaryDirectory(dir=out, prefix=".sfm-") as t:  # write_sfm's files, each moved into place
-        tmp = Path(t)
-        write_sfm(tmp, sfm, names, views.original_sizes, colmap_max_points,
-                  {**result.timings, "grounding_rounds": len(result.rounds)})
-        for name in ("sfm_points.ply", "guidance.npz", "sfm.json"):
-            os.replace(tmp / name, out / name)
-        with atomic_dir(out / "sparse") as sparse:
-            for f in (tmp / "sparse").iterdir():
-                os.replace(f, sparse / f.name)
-    paths.update({"sfm_points": out / "sfm_points.ply", "guidance": out / "guidance.npz", "sfm": out / "sfm.json",
-                  "sparse": out / "sparse"})
+    paths["sfm_points"] = _ply(out / "sfm_points.ply", sfm.points, sfm.colors, track_lengths(sfm).float())
+    paths["sparse"] = write_sparse(out / "sparse", sfm, names, views.original_sizes, colmap_max_points)
+    paths["sfm"] = write_text(out / "sfm.json", json.dumps(jsonable(sfm_summary(result)), indent=1))
     paths["cameras"] = write_text(out / "cameras.json", json.dumps(cameras_summary(rec.cameras, views, names), indent=1))
     if result.metrics is not None:
         paths["metrics"] = write_text(out / "metrics.json", json.dumps(jsonable(result.metrics), indent=1))
@@ -78,6 +67,42 @@ def _ply(path: Path, points, colors, conf) -> Path:
         write_ply(tmp, points.reshape(-1, 3).numpy(), colors.reshape(-1, 3).numpy(),
                   {"confidence": conf.reshape(-1).numpy()})
     return path
+
+
+def track_lengths(sfm) -> torch.Tensor:
+    """(M,) observations per X_s point (the sparse cloud's "confidence" property)."""
+    return torch.bincount(sfm.obs_point, minlength=len(sfm.points))
+
+
+def colmap_subset(m: int, limit: int) -> torch.Tensor:
+    """Sorted indices of at most ``limit`` of ``m`` points (all when m <= limit), seeded."""
+    if m <= limit:
+        return torch.arange(m)
+    return torch.randperm(m, generator=torch.Generator().manual_seed(0))[:limit].sort().values
+
+
+def write_sparse(folder: Path, sfm, names: list[str], sizes: list[tuple[int, int]], max_points: int) -> Path:
+    """The COLMAP model (binary) of the SfM result at the original image sizes, at most ``max_points``
+    points (a seeded subset of X_s with their observations; ``sfm_points.ply`` has them all)."""
+    from ggpt.io.colmap import write_colmap
+
+    keep = colmap_subset(len(sfm.points), max_points)
+    remap = torch.full((len(sfm.points),), -1, dtype=torch.long)
+    remap[keep] = torch.arange(len(keep))
+    obs = remap[sfm.obs_point] >= 0
+    with atomic_dir(folder) as tmp:
+        write_colmap(tmp, sfm.cameras, names, sizes, sfm.points[keep], sfm.colors[keep], remap[sfm.obs_point[obs]],
+                     sfm.obs_view[obs], sfm.obs_pixel[obs])
+    return folder
+
+
+def sfm_summary(result) -> dict:
+    """sfm.json: what grounding did (BA's decision and reason, rounds, counts) and the timings."""
+    sfm = result.sfm
+    return {**result.timings, "ba_converged": sfm.ba_converged, "ba": sfm.ba_report, "rounds": result.rounds,
+            "excluded_views": sfm.excluded_views, "num_points": len(sfm.points),
+            "num_observations": len(sfm.obs_point), "guided_fraction": float(sfm.guidance_mask.float().mean()),
+            "matching_coverage": {n: float(c) for n, c in zip(result.inputs.views.names, result.coverage)}}
 
 
 def _prior(path: Path, prior: Prior) -> Path:
