@@ -146,3 +146,24 @@ def test_a_prior_that_registers_nothing_fails_cleanly_and_keeps_earlier_outputs(
         ggpt.reconstruct(tiny_scene, out, **FAST)
     assert (out / "ggpt_points.ply").read_text() == "earlier result"
     assert not (out / "cache" / "prior.json").exists()
+
+
+def test_colmap_prior_end_to_end_from_images_alone(tmp_path):
+    """The weights-free default on three photos of the embedded sample (nothing that holds ground truth)."""
+    import shutil
+
+    from ggpt.commands.demo import sample_dir
+    from ggpt.eval.metrics import relative_pose_errors
+    from ggpt.io.scene import read_scene
+
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    for i in range(3):
+        shutil.copy(sample_dir() / "images" / f"{i:06d}.jpg", photos)
+    r = ggpt.reconstruct(photos, tmp_path / "out", width=160, progress=False, report=False, refine="baseline")
+    assert r.prior.source.startswith("colmap: 3/3 views registered") and r.inputs.gt is None
+    gt = read_scene(sample_dir(), target_width=160, with_prior=False).gt.subset([0, 1, 2])
+    rot, _ = relative_pose_errors(r.reconstruction.cameras.extrinsics, gt.cameras.extrinsics)
+    assert float(rot.max()) < 3.0
+    rec = pycolmap.Reconstruction(str(tmp_path / "out" / "sparse"))
+    assert {(c.width, c.height) for c in rec.cameras.values()} == {(518, 388)}
