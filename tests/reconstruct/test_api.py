@@ -167,3 +167,17 @@ def test_colmap_prior_end_to_end_from_images_alone(tmp_path):
     assert float(rot.max()) < 3.0
     rec = pycolmap.Reconstruction(str(tmp_path / "out" / "sparse"))
     assert {(c.width, c.height) for c in rec.cameras.values()} == {(518, 388)}
+
+
+def test_known_intrinsics_are_scaled_to_the_working_size_and_kept_by_ba(tiny_scene, tmp_path):
+    from ggpt.geometry.camera import scale_intrinsics
+
+    K = np.load(tiny_scene / "intrinsics.npy")[0]  # for the stored 128 x 96 images
+    np.savetxt(tmp_path / "K.txt", K)
+    r = ggpt.reconstruct(tiny_scene, tmp_path / "out", report=False, intrinsics=tmp_path / "K.txt", **FAST)
+    expected = scale_intrinsics(torch.from_numpy(K).float(), 0.5, 0.5).expand(3, 3, 3)
+    assert torch.allclose(r.prior.cameras.intrinsics, expected, atol=1e-5)
+    assert torch.allclose(r.sfm.cameras.intrinsics[:, 0, 0], expected[:, 0, 0], rtol=1e-5)
+    from ggpt.reconstruct.api import sfm_config_for
+
+    assert not sfm_config_for(r.inputs).ba.refine_focal and sfm_config_for(r.inputs).run_ba
