@@ -200,6 +200,8 @@ def plot_curves(path: Path, rows: list[dict], dev_rows: list[dict]) -> None:
         for key in [k for k in dev_rows[0] if k.startswith("auc5_")]:
             b.plot(ds, [r[key] for r in dev_rows], marker="o", label=key)
         b.legend()
+    else:
+        b.text(0.5, 0.5, "no dev evaluation in this run (--dev)", ha="center", va="center", transform=b.transAxes)
     b.set_xlabel("step")
     b.set_ylabel("dev AUC@5 cm (mean over scenes)")
     fig.tight_layout()
