@@ -235,3 +235,24 @@ def test_colmap_rejects_bad_options_and_intrinsics(sample):
         colmap.predict(_images_only(sample), max_feature=10)
     with pytest.raises(ValidationError, match=r"expected finite \(3, 3\) or \(4, 3, 3\)"):
         colmap.predict(_images_only(sample), intrinsics=torch.eye(3)[:2])
+
+
+def test_sampson_error_of_exact_and_shifted_matches():
+    """Under F from two known cameras, exact projections have zero Sampson error; a match moved 3 px
+    off its epipolar line in one image has an error between about half and all of 9 px^2."""
+    rng = np.random.default_rng(6)
+    K = np.array([[300.0, 0, 160], [0, 300, 120], [0, 0, 1]])
+    Ea, Eb = np.eye(4), np.eye(4)
+    c, s_ = np.cos(0.1), np.sin(0.1)
+    Eb[:3, :3] = R = np.array([[c, 0, s_], [0, 1, 0], [-s_, 0, c]])
+    Eb[:3, 3] = [-0.5, 0.05, 0.02]
+    X = rng.uniform([-1, -1, 4], [1, 1, 6], (20, 3))
+    xa = (X @ K.T)[:, :2] / X[:, 2:]
+    Xb = X @ R.T + Eb[:3, 3]
+    xb = (Xb @ K.T)[:, :2] / Xb[:, 2:]
+    F = colmap.fundamental(Ea, Eb, K, K)
+    assert colmap.sampson_error(F, xa, xb).max() < 1e-10
+    line = np.concatenate([xa, np.ones((20, 1))], 1) @ F.T  # epipolar lines in b
+    normal = line[:, :2] / np.linalg.norm(line[:, :2], axis=1, keepdims=True)
+    err = colmap.sampson_error(F, xa, xb + 3 * normal)
+    assert (err > 4.0).all() and (err < 9.0 + 1e-6).all()  # d^2 / 2 when both images weigh the same

@@ -7,10 +7,9 @@
 2. SIFT features (OpenCV, shared with ``ggpt.matching.sparse``) into a pycolmap database,
    exhaustive matching with geometric verification, then mapping with one shared camera
    (SIMPLE_PINHOLE with a refined focal length, or the given ``intrinsics`` held fixed): global
-   SfM (GLOMAP) first, incremental SfM when global leaves views out; the model with the most
-   registered views is kept. On hololens-8 window 00000 incremental mapping started from a
-   short-baseline pair and registered all 8 views with rotations off by up to 60 deg (pose
-   AUC@5 0), global mapping got the same views right (54); see ``ColmapConfig.mapper``.
+   (GLOMAP) and incremental SfM both run; the model with the most registered views is kept, and
+   among equals the one more verified matches agree with (``epipolar_support``): either mapper
+   can place every view wrongly at a low reprojection error.
 3. Views COLMAP left out are placed by PnP (RANSAC + refinement, fixed intrinsics) on their
    verified matches to the model's 3D points; a view with too few such matches gets the pose of
    the registered view it shares most matches with and a constant depth (lowest confidence).
@@ -50,7 +49,8 @@ FALLBACK_CONF = 1e-3  # confidence of a view that has a borrowed pose and no dep
 class ColmapConfig:
     """Options of the ``colmap`` prior (COLMAP's defaults, relaxed for 4-16 sparse views)."""
 
-    mapper: str = "auto"  # "global" (GLOMAP), "incremental", or "auto": global, then incremental if views are missing
+    mapper: str = "auto"  # "global" (GLOMAP), "incremental", or "auto": both, the better model kept (see _map)
+    epipolar_px: float = 2.0  # Sampson distance under which a verified match supports a model
     max_features: int = 8192  # SIFT keypoints per view (COLMAP's default)
     sift_contrast: float = 0.01  # OpenCV contrastThreshold (0.02 / 3 layers = COLMAP's peak threshold 0.0067)
     num_threads: int = 1  # pycolmap threads: 1 gives the same model every run (more: faster, not repeatable)
@@ -263,24 +263,76 @@ def _match(db_path: Path, cfg: ColmapConfig) -> None:
 
 
 def _map(db_path: Path, image_dir: Path, tmp: Path, n: int, K: np.ndarray | None, cfg: ColmapConfig):
-    """The model with the most registered views (global SfM first, incremental when views are missing)."""
+    """The model with the most registered views; among equals, the one that more verified matches agree with.
+
+    ``mapper="auto"`` runs global and incremental SfM. Both can register every view with wrong
+    cameras and a low reprojection error (hololens-8 window 00000: incremental pose AUC@5 0, global
+    54; window 00084: incremental 38, global 4), so their own cost cannot choose; the verified
+    two-view matches of all pairs, triangulated or not, can: ``epipolar_support``.
+    """
     import pycolmap
 
-    best = None
     mappers = {"global": ["global"], "incremental": ["incremental"], "auto": ["global", "incremental"]}
     if cfg.mapper not in mappers:
         raise ValidationError(f"prior 'colmap': mapper {cfg.mapper!r}; expected one of {sorted(mappers)}")
+    candidates = []
     for name in mappers[cfg.mapper]:
         if name == "global":
             models = pycolmap.global_mapping(db_path, image_dir, tmp / name, options=_global_options(K, cfg))
         else:
             models = pycolmap.incremental_mapping(db_path, image_dir, tmp / name, options=_incremental_options(K, cfg))
-        for rec in models.values():
-            if best is None or rec.num_reg_images() > best.num_reg_images():
-                best = rec
-        if best is not None and best.num_reg_images() == n:
-            break
-    return best
+        candidates.extend(models.values())
+    if not candidates:
+        return None
+    if len(candidates) == 1:
+        return candidates[0]
+    db = pycolmap.Database.open(db_path)
+    try:
+        return max(candidates, key=lambda rec: (rec.num_reg_images(), epipolar_support(rec, db, cfg.epipolar_px)))
+    finally:
+        db.close()
+
+
+def epipolar_support(rec, db, max_px: float) -> int:
+    """Verified matches (all registered pairs) whose Sampson error under the model's cameras is below ``max_px``.
+
+    Args:
+        rec: a pycolmap Reconstruction; db: the pycolmap Database it was made from.
+    """
+    images = [rec.images[i] for i in rec.reg_image_ids()]
+    total = 0
+    for a in range(len(images)):
+        for b in range(a + 1, len(images)):
+            ia, ib = images[a], images[b]
+            if not db.exists_two_view_geometry(ia.image_id, ib.image_id):
+                continue
+            pairs = np.asarray(db.read_two_view_geometry(ia.image_id, ib.image_id).inlier_matches).reshape(-1, 2)
+            if len(pairs) == 0:
+                continue
+            xa = db.read_keypoints(ia.image_id)[pairs[:, 0], :2].astype(np.float64)
+            xb = db.read_keypoints(ib.image_id)[pairs[:, 1], :2].astype(np.float64)
+            F = fundamental(cam_from_world(ia), cam_from_world(ib), rec.cameras[ia.camera_id].calibration_matrix(),
+                            rec.cameras[ib.camera_id].calibration_matrix())
+            total += int((sampson_error(F, xa, xb) < max_px ** 2).sum())
+    return total
+
+
+def fundamental(Ea: np.ndarray, Eb: np.ndarray, Ka: np.ndarray, Kb: np.ndarray) -> np.ndarray:
+    """(3, 3) F with x_b^T F x_a = 0, from world-to-camera (4, 4) extrinsics and (3, 3) intrinsics."""
+    rel = Eb @ np.linalg.inv(Ea)
+    R, t = rel[:3, :3], rel[:3, 3]
+    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    return np.linalg.inv(Kb).T @ tx @ R @ np.linalg.inv(Ka)
+
+
+def sampson_error(F: np.ndarray, xa: np.ndarray, xb: np.ndarray) -> np.ndarray:
+    """(M,) squared Sampson distance (pixels^2) of matches xa (M, 2) <-> xb (M, 2) under F."""
+    ha = np.concatenate([xa, np.ones((len(xa), 1))], 1)
+    hb = np.concatenate([xb, np.ones((len(xb), 1))], 1)
+    Fa = ha @ F.T  # rows: F x_a
+    Fb = hb @ F  # rows: F^T x_b
+    num = np.einsum("ij,ij->i", hb, Fa) ** 2
+    return num / np.maximum(Fa[:, 0] ** 2 + Fa[:, 1] ** 2 + Fb[:, 0] ** 2 + Fb[:, 1] ** 2, 1e-300)
 
 
 def _global_options(K: np.ndarray | None, cfg: ColmapConfig):
