@@ -14,8 +14,9 @@ DropPath residual. Block i of a stage attends along serialization order i mod 4;
 the four orders are shuffled once per forward pass in training.
 
 Activation checkpointing (on by default, ``PTv3(..., activation_checkpointing=True)``): in
-training with gradients enabled the stem, every pooling, unpooling and block keeps only its
-inputs for the backward pass and runs its forward again there (``torch.utils.checkpoint``,
+training with gradients enabled the stem, every pooling, unpooling and block (all but its
+conv, whose backward needs only the block's input) keeps only its inputs for the backward pass
+and runs its forward again there (``torch.utils.checkpoint``,
 non-reentrant; the random state is preserved so DropPath draws the same rows, and BatchNorm's
 running statistics are put back after the second run so they are updated once). Eval and
 ``torch.no_grad()`` run everything directly. Outputs, gradients and running statistics are
@@ -256,12 +257,15 @@ class Block(nn.Module):
         """Args: point with (P, C) features; whether to recompute the block in the backward pass
         (only in effect when training with gradients). Returns the level with new (P, C) features."""
         patches = point.patch_index(self.order_index, self.patch_size)
-        return point.with_feat(maybe_checkpoint(activation_checkpointing, self, self.residuals, point.feat,
-                                                point.neighbours, patches))
+        # The conv keeps only its input (the block's input, kept anyway) for its backward pass, so it
+        # runs outside the recomputed part: recomputation repeats the cheap layers, not the 27-tap conv.
+        conv = self.cpe_conv(point.feat, point.neighbours)
+        return point.with_feat(maybe_checkpoint(activation_checkpointing, self, self.residuals, point.feat, conv,
+                                                patches))
 
-    def residuals(self, x: Tensor, neighbours: NeighbourMap, patches: PatchIndex) -> Tensor:
-        """The three residual branches on (P, C) features; returns (P, C)."""
-        x = x + self.cpe_norm(self.cpe_linear(self.cpe_conv(x, neighbours)))
+    def residuals(self, x: Tensor, conv: Tensor, patches: PatchIndex) -> Tensor:
+        """The three residual branches on (P, C) features, given the xCPE conv's (P, C) output; returns (P, C)."""
+        x = x + self.cpe_norm(self.cpe_linear(conv))
         x = x + self.drop_path(self.attn(self.norm1(x), patches))
         return x + self.drop_path(self.mlp(self.norm2(x)))
 
