@@ -26,17 +26,24 @@ PACKAGES = ("vggt", "pi3", "mapanything", "depth_anything_3", "fake_world")
 W, H, N = 518, 345, 3
 
 
-@pytest.fixture
-def fakes(monkeypatch):
-    """Put the fake packages first on the import path (and forget any imported before)."""
+def _forget_packages() -> None:
     for name in list(sys.modules):
         if name.split(".")[0] in PACKAGES:
-            monkeypatch.delitem(sys.modules, name)
+            del sys.modules[name]
+
+
+@pytest.fixture
+def fakes(monkeypatch):
+    """Put the fake packages first on the import path; afterwards no fake stays importable or imported."""
+    saved = {k: v for k, v in sys.modules.items() if k.split(".")[0] in PACKAGES}
+    _forget_packages()
     monkeypatch.syspath_prepend(str(FAKES))
     import fake_world
 
     fake_world.CALLS.clear()
-    return fake_world
+    yield fake_world
+    _forget_packages()
+    sys.modules.update(saved)
 
 
 @pytest.fixture
