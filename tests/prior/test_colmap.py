@@ -172,9 +172,11 @@ def test_colmap_registers_the_sample_and_gets_rotations(sample, sample_prior):
     assert set(report.timings) == {"features", "matching", "mapping", "placing", "densify"}
 
 
-def test_colmap_holds_given_intrinsics_fixed(sample):
-    K = sample.gt.cameras.intrinsics[0].clone()
-    K[0, 0] *= 1.03  # a focal a little off: kept as given, not refined
+@pytest.mark.parametrize("per_view", [False, True])
+def test_colmap_holds_given_intrinsics_fixed(sample, per_view):
+    K = sample.gt.cameras.intrinsics.clone()
+    K[:, 0, 0] *= torch.tensor([1.03, 1.0, 0.99, 1.02]) if per_view else 1.03  # kept as given, not refined
+    K = K if per_view else K[0]
     prior = colmap.predict(_images_only(sample), intrinsics=K)
     assert torch.allclose(prior.cameras.intrinsics, K.expand(4, 3, 3), atol=1e-3)
     _check_against_gt(prior, sample.gt, max_rot_deg=3.0)
