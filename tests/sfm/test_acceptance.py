@@ -203,7 +203,9 @@ def test_a_large_turn_is_accepted_only_when_independent_sparse_matches_confirm_i
     assert ok and "confirmed" in reason and info["ba_move_confirmed"] == 1.0
     ok, reason, _ = accept_ba(heldout, truth, off, views, evidence=lazy)  # BA turning the right cameras away
     assert not ok and "not confirmed" in reason
-    few = SparseEvidence({k: (a[:10], b[:10]) for k, (a, b) in evidence.pairs.items()})
+    unseen = SparseEvidence({k: v for k, v in evidence.pairs.items() if k != (1, 2)})  # a turned pair not matched
+    assert accept_ba(heldout, off, truth, views, evidence=lambda: unseen)[0]  # its views confirm it through others
+    few = SparseEvidence({k: (a[:9], b[:9]) for k, (a, b) in evidence.pairs.items()})  # 27 per view
     ok, reason, _ = accept_ba(heldout, off, truth, views, evidence=lambda: few)
     assert not ok and "sparse matches to confirm" in reason
     ok, reason, _ = accept_ba(heldout, off, truth, views, AcceptanceConfig(confirmed_rotation_change_deg=12.0),

@@ -13,8 +13,8 @@ A move beyond the trust region is not always wrong: a feed-forward prior can be 
 degrees off on a real capture. Held-out tracks cannot tell, since they come from the same dense
 matcher as BA's (a coherent bias of the flows fits a wrong geometry as well as the right one),
 so such a move needs independent evidence: SIFT matches under a fundamental-matrix check (no
-prior, no flow), whose epipolar distances must fall under BA's cameras on every pair that turned
-that far (``confirm_move``).
+prior, no flow), whose epipolar distances must fall under BA's cameras in every view of a pair
+that turned that far (``confirm_move``).
 """
 
 from __future__ import annotations
@@ -43,11 +43,14 @@ class AcceptanceConfig:
     max_rotation_change_deg: float = 10.0  # largest change of any relative rotation
     max_focal_change: float = 0.10  # largest relative change of a focal length
     # beyond max_rotation_change_deg, up to this, a move is accepted when independent sparse matches
-    # confirm it (``confirm_move``): on every pair that turned that far, at least confirm_min_matches
-    # SIFT matches whose median epipolar distance falls by confirm_gain under BA's cameras
+    # confirm it (``confirm_move``): for every view of a pair that turned that far, at least
+    # confirm_min_matches SIFT matches to the other views whose median epipolar distance falls by
+    # confirm_gain under BA's cameras or is at most confirm_px (SIFT's own precision is ~0.3-0.6 px:
+    # dev indoor-8 scene 2 under the true cameras; 3-21 px under its prior's)
     confirmed_rotation_change_deg: float = 30.0
     confirm_min_matches: int = 30
     confirm_gain: float = 0.25
+    confirm_px: float = 1.0
     min_gain: float = 0.1  # the median held-out error must fall by at least this fraction
     view_ratio: float = 2.0  # ... and no view's median error may grow beyond ratio x prior + slack
     view_slack_px: float = 0.5
@@ -154,22 +157,28 @@ def confirm_move(evidence: SparseEvidence, prior: Cameras, adjusted: Cameras,
                  ) -> tuple[bool, str, dict[str, float]]:
     """Whether independent sparse matches say BA's large turns are right.
 
-    Every pair in ``moved`` (a < b) needs ``confirm_min_matches`` matches whose median epipolar
-    distance under BA's cameras is at most (1 - ``confirm_gain``) of the prior's.
+    A pair that turned may not see itself (its relative rotation follows from the views between),
+    so the evidence is pooled per view: every view of a pair in ``moved`` needs
+    ``confirm_min_matches`` sparse matches to all other views, whose median epipolar distance under
+    BA's cameras is at most (1 - ``confirm_gain``) of the prior's or at most ``confirm_px``.
     """
     from ggpt.sfm.triangulation import fundamental_matrices
 
     F0, F1 = fundamental_matrices(prior), fundamental_matrices(adjusted)
     info: dict[str, float] = {}
-    for a, b in moved:
-        pa, pb = evidence.pairs.get((a, b), (torch.zeros(0, 2), torch.zeros(0, 2)))
-        if len(pa) < config.confirm_min_matches:
-            return False, f"pair {a}-{b}: {len(pa)} sparse matches to confirm it (need {config.confirm_min_matches})", info
-        e0 = float(symmetric_epipolar_distance(pa, pb, F0[a, b]).median())
-        e1 = float(symmetric_epipolar_distance(pa, pb, F1[a, b]).median())
-        info[f"sparse_epipolar_{a}_{b}"] = e1
-        if not e1 <= (1.0 - config.confirm_gain) * e0:
-            return False, f"pair {a}-{b}: sparse epipolar distance {e0:.3g} px -> {e1:.3g} px", info
+    for v in sorted({v for pair in moved for v in pair}):
+        d0, d1 = [], []
+        for (a, b), (pa, pb) in evidence.pairs.items():
+            if v in (a, b):
+                d0.append(symmetric_epipolar_distance(pa, pb, F0[a, b]))
+                d1.append(symmetric_epipolar_distance(pa, pb, F1[a, b]))
+        count = int(sum(len(d) for d in d0))
+        if count < config.confirm_min_matches:
+            return False, f"view {v}: {count} sparse matches to confirm it (need {config.confirm_min_matches})", info
+        e0, e1 = float(torch.cat(d0).median()), float(torch.cat(d1).median())
+        info[f"sparse_epipolar_view{v}_px"] = e1
+        if not (e1 <= (1.0 - config.confirm_gain) * e0 or e1 <= config.confirm_px):
+            return False, f"view {v}: sparse epipolar distance {e0:.3g} px -> {e1:.3g} px", info
     return True, f"{len(moved)} turned pair(s) confirmed by sparse matches", info
 
 
