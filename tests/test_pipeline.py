@@ -74,8 +74,10 @@ def test_grounded_start_is_on_bas_cameras_and_closer_to_the_truth():
     assert err(start.points) < 0.5 * err(prior.points)
 
 
-def test_demo_refuses_ggpt_without_weights_before_running_a_stage(tmp_path, capsys):
+def test_demo_refuses_ggpt_without_weights_before_running_a_stage(tmp_path, capsys, monkeypatch):
     from ggpt.cli import main
+
+    monkeypatch.setattr("ggpt.weights.shipped_checkpoint", lambda *args, **kwargs: None)  # a version without weights
 
     assert main(["demo", "--refine", "ggpt", "--out", str(tmp_path / "out")]) == 1
     err = capsys.readouterr().err

@@ -24,7 +24,8 @@ def _photos(folder, n=2):
     ("poses", "expected (2, 4, 4) or (2, 3, 4)"),
     ("unknown_prior", "unknown backend"),
 ])
-def test_bad_input_gets_a_clear_error_and_nothing_is_written(tmp_path, capsys, case, expected):
+def test_bad_input_gets_a_clear_error_and_nothing_is_written(tmp_path, capsys, monkeypatch, case, expected):
+    monkeypatch.setattr("ggpt.weights.shipped_checkpoint", lambda *args, **kwargs: None)  # a version without weights
     photos = tmp_path / "photos"
     args = ["--prior", "file"]
     if case == "empty":

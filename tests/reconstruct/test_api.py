@@ -113,7 +113,8 @@ def test_known_poses_skip_ba_and_are_kept(tiny_scene, tmp_path):
     assert r.sfm.ba_report.get("ba_decision") != "accepted"
 
 
-def test_refine_ggpt_without_weights_fails_before_anything_is_written(tiny_scene, tmp_path):
+def test_refine_ggpt_without_weights_fails_before_anything_is_written(tiny_scene, tmp_path, monkeypatch):
+    monkeypatch.setattr("ggpt.weights.shipped_checkpoint", lambda *args, **kwargs: None)  # a version without weights
     with pytest.raises(ValidationError, match="--refine ggpt needs GGPT weights"):
         ggpt.reconstruct(tiny_scene, tmp_path / "out", **{**FAST, "refine": "ggpt"})
     assert not (tmp_path / "out").exists()

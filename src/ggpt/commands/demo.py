@@ -21,7 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="run the pipeline on the embedded sample scene and print measured metrics")
     p.add_argument("--out", type=Path, default=Path("ggpt-demo"), help="output folder (default ./ggpt-demo)")
     p.add_argument("--refine", default="baseline", choices=["prior", "baseline", "ggpt"], help="refiner")
-    p.add_argument("--checkpoint", default=None, help="GGPT weights for --refine ggpt")
+    p.add_argument("--checkpoint", default=None, help="GGPT weights for --refine ggpt (default: the shipped ones)")
     p.set_defaults(func=run)
 
 
@@ -32,8 +32,12 @@ def run(args: argparse.Namespace) -> int:
     from ggpt.types import ValidationError
 
     if args.refine == "ggpt" and not args.checkpoint:  # checked before any stage runs
-        raise ValidationError("--refine ggpt needs --checkpoint DIR: no trained GGPT weights ship yet "
-                              "(use --refine baseline, the default)")
+        from ggpt.weights import shipped_checkpoint
+
+        args.checkpoint = shipped_checkpoint()
+        if args.checkpoint is None:
+            raise ValidationError("--refine ggpt needs --checkpoint DIR: no trained GGPT weights ship with this "
+                                  "version (use --refine baseline, the default)")
     root = sample_dir()
     scene = read_scene(root)
     print(f"sample scene: {len(scene)} views at {scene.views.width}x{scene.views.height} from {root}")
