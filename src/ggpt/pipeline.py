@@ -103,7 +103,13 @@ def ground(views: Views, prior: Prior, match: MatchConfig | None = None, sfm: Sf
     res.ba_converged = any(x["ba_decision"] == "accepted" for x in rounds)
     res.ba_report = {**res.ba_report, "grounding_rounds": rounds}
     timings["grounding_rounds"] = len(rounds)
+    timings["matched_pairs"] = matched_pairs(matches)
     return Grounding(matches, res, rounds, timings)
+
+
+def matched_pairs(matches: Matches) -> int:
+    """Ordered pairs of views the matcher was run on (the rest have certainty 0 everywhere)."""
+    return int((matches.certainty.flatten(2) > 0).any(2).sum())
 
 
 def grounded_start(prior: Prior, sfm: SfMResult) -> Prior:

@@ -41,6 +41,8 @@ class MatchConfig:
     matcher: str = "default"
     second: str | None = None
     min_overlap: float = 0.05  # pairs where fewer of view i's prior points land in view k are skipped
+    pairs: str = "auto"  # "auto": each view to its ``partners`` best views by prior co-visibility; "all"
+    partners: int = 8  # k of "auto"; with N <= k + 1 views "auto" matches every pair
     device: str = "cpu"  # for learned matchers
     cycle_sigma_px: float = 0.9
     cycle_sigma_alone_px: float = 0.15
