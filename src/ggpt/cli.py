@@ -19,7 +19,8 @@ COMMAND_MODULES = [
     "ggpt.synth.cli",
     "ggpt.train.cli",
 ]
-BENCH_MODULES: list[str] = ["ggpt.matching.bench", "ggpt.sfm.bench", "ggpt.refine.bench", "ggpt.model.bench"]
+BENCH_MODULES: list[str] = ["ggpt.matching.bench", "ggpt.sfm.bench", "ggpt.refine.bench", "ggpt.model.bench",
+                            "ggpt.scale.bench"]
 
 
 def build_parser() -> argparse.ArgumentParser:
