@@ -108,8 +108,8 @@ def ground(views: Views, prior: Prior, match: MatchConfig | None = None, sfm: Sf
 
 
 def matched_pairs(matches: Matches) -> int:
-    """Ordered pairs of views the matcher was run on (the rest have certainty 0 everywhere)."""
-    return int((matches.certainty.flatten(2) > 0).any(2).sum())
+    """Ordered pairs of views the matcher was run on."""
+    return len(matches.pairs)
 
 
 def grounded_start(prior: Prior, sfm: SfMResult) -> Prior:

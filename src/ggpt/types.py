@@ -239,28 +239,97 @@ class Scene:
 
 @dataclass
 class Matches:
-    """Dense pairwise correspondences between N views at working resolution.
+    """Dense per-pixel correspondences of the P ordered pairs of N views that were matched.
+
+    Only the matched pairs are stored (``ggpt.matching.pairs`` chooses them), so memory grows with
+    P, not N^2: 16 bytes per pixel and pair (float32 warp x, y, certainty, cycle error), i.e.
+    P * H * W * 16 bytes; at width 518 (518 x 388) that is 3.2 MB a pair.
 
     Attributes:
-        warp: (N, N, H, W, 2) T[i, k, v, u] = pixel (x, y) in view k of pixel (u, v) of view i.
-        certainty: (N, N, H, W) C in [0, 1]; the diagonal is zero.
-        cycle_error: (N, N, H, W) |T[k, i, T[i, k, u]] - u| in pixels (inf where undefined).
+        pairs: (P, 2) long, the ordered pairs (i, k), i != k, each at most once. Pair selection
+            adds both directions of a pair (the cycle error of i -> k needs k -> i).
+        warp: (P, H, W, 2) T[p, v, u] = pixel (x, y) in view k of pixel (u, v) of view i, p = (i, k).
+        certainty: (P, H, W) C in [0, 1].
+        cycle_error: (P, H, W) |T[k, i, T[i, k, u]] - u| in pixels (inf where undefined).
+        num_views: N.
+        selection: how the pairs were chosen (``ggpt.matching.pairs.PairSelection``), when known.
     """
 
+    pairs: Tensor
     warp: Tensor
     certainty: Tensor
     cycle_error: Tensor
+    num_views: int
+    selection: object = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        self.warp = _check(self.warp, "warp", (None, None, None, None, 2), finite=False)
-        n, n2, h, w, _ = self.warp.shape
-        if n != n2:
-            raise ValidationError(f"warp: expected (N, N, H, W, 2), got {tuple(self.warp.shape)}")
-        self.certainty = _check(self.certainty, "certainty", (n, n, h, w))
-        self.cycle_error = _check(self.cycle_error, "cycle_error", (n, n, h, w), finite=False)
+        self.pairs = _check(self.pairs, "pairs", (None, 2), dtype_kind="int").long()
+        p = len(self.pairs)
+        self.warp = _check(self.warp, "warp", (p, None, None, 2), finite=False)
+        h, w = self.warp.shape[1:3]
+        self.certainty = _check(self.certainty, "certainty", (p, h, w))
+        self.cycle_error = _check(self.cycle_error, "cycle_error", (p, h, w), finite=False)
+        n = int(self.num_views)
+        if p and (int(self.pairs.min()) < 0 or int(self.pairs.max()) >= n):
+            raise ValidationError(f"pairs: view indices must lie in [0, {n}), got {self.pairs.min()}..{self.pairs.max()}")
+        if p and bool((self.pairs[:, 0] == self.pairs[:, 1]).any()):
+            raise ValidationError("pairs: a view cannot be matched to itself")
+        index = torch.full((n, n), -1, dtype=torch.long)
+        index[self.pairs[:, 0], self.pairs[:, 1]] = torch.arange(p)
+        if int((index >= 0).sum()) != p:
+            raise ValidationError("pairs: an ordered pair is listed twice")
+        self.index = index
 
     def __len__(self) -> int:
-        return self.warp.shape[0]
+        return self.num_views
+
+    @property
+    def height(self) -> int:
+        return self.warp.shape[1]
+
+    @property
+    def width(self) -> int:
+        return self.warp.shape[2]
+
+    def pair(self, i: int, k: int) -> int:
+        """Index of the ordered pair (i, k) in ``pairs``, -1 when it was not matched."""
+        return int(self.index[i, k])
+
+    def outgoing(self, i: int) -> tuple[list[int], list[int]]:
+        """The views k that view i was matched to, and the indices of the pairs (i, k)."""
+        ks = torch.nonzero(self.index[i] >= 0, as_tuple=True)[0]
+        return ks.tolist(), self.index[i, ks].tolist()
+
+    def per_view_any(self, mask: Tensor) -> Tensor:
+        """(N, H, W) bool: pixels of each view i where ``mask`` (P, H, W) holds for some pair (i, k)."""
+        out = torch.zeros(self.num_views, self.height, self.width, dtype=torch.bool)
+        for p, (i, _) in enumerate(self.pairs.tolist()):
+            out[i] |= mask[p]
+        return out
+
+    def dense(self) -> tuple[Tensor, Tensor, Tensor]:
+        """(N, N, H, W, 2) warp, (N, N, H, W) certainty and cycle error; unmatched pairs warp to
+        (-1, -1) with certainty 0 and cycle error inf. For small N (tests, benchmarks)."""
+        n, h, w = self.num_views, self.height, self.width
+        warp = torch.full((n, n, h, w, 2), -1.0)
+        cert = torch.zeros(n, n, h, w)
+        cyc = torch.full((n, n, h, w), float("inf"))
+        i, k = self.pairs[:, 0], self.pairs[:, 1]
+        warp[i, k], cert[i, k], cyc[i, k] = self.warp, self.certainty, self.cycle_error
+        return warp, cert, cyc
+
+    @classmethod
+    def from_dense(cls, warp: Tensor, certainty: Tensor, cycle_error: Tensor,
+                   pairs: Tensor | None = None) -> "Matches":
+        """Matches of ``pairs`` (default: every ordered pair i != k) from (N, N, H, W, ...) arrays."""
+        n = warp.shape[0]
+        if warp.ndim != 5 or warp.shape[1] != n:
+            raise ValidationError(f"warp: expected (N, N, H, W, 2), got {tuple(warp.shape)}")
+        if pairs is None:
+            i, k = torch.nonzero(~torch.eye(n, dtype=torch.bool), as_tuple=True)
+            pairs = torch.stack([i, k], 1)
+        i, k = pairs[:, 0], pairs[:, 1]
+        return cls(pairs, warp[i, k], certainty[i, k], cycle_error[i, k], n)
 
 
 @dataclass

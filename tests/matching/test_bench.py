@@ -29,14 +29,17 @@ def test_scores_of_the_exact_warp_and_of_a_half_wrong_one(plane):
     _, _, gt, _ = plane()
     warp, covisible = gt_warp(gt)
     n, h, w = gt.depths.shape
-    exact = Matches(warp, torch.ones(n, n, h, w), cycle_error(warp))
+    cyc = cycle_error(warp)
+    exact = Matches.from_dense(warp, torch.ones(n, n, h, w), cyc)
     s = match_scores(exact, gt)
     assert abs(s["match_precision_2px"] - 100.0) < 1e-6 and abs(s["match_coverage"] - 100.0) < 1e-6
     half = warp.clone()
     half[..., : h // 2, :, 0] += 3.0  # top half 3 px wrong: not within 2 px (cycle error still < 4)
-    s = match_scores(Matches(half, torch.ones(n, n, h, w), exact.cycle_error), gt)
+    s = match_scores(Matches.from_dense(half, torch.ones(n, n, h, w), cyc), gt)
     assert abs(s["match_precision_2px"] - 50.0) < 1.0
-    low = Matches(warp, torch.full((n, n, h, w), 0.05), exact.cycle_error)  # below ε_DLT
+    low = Matches.from_dense(warp, torch.full((n, n, h, w), 0.05), cyc)  # below ε_DLT
+    assert match_scores(Matches.from_dense(warp, torch.ones(n, n, h, w), cyc, exact.pairs[:2]), gt)[
+        "match_coverage"] < 50.0  # pairs that were not matched cover nothing
     assert match_scores(low, gt)["match_coverage"] == 0.0
 
 

@@ -4,6 +4,7 @@ import torch
 
 from ggpt.geometry.camera import pixel_grid
 from ggpt.matching.cycle import cycle_error, sample_bilinear
+from ggpt.types import Matches
 
 
 def _bilinear_slow(field, x, y):
@@ -104,8 +105,28 @@ def test_transitive_support_matches_the_slow_twin():
     warp += 0.6 * torch.randn_like(warp)  # some paths agree to 1.5 px, some do not
     warp[0, 2, :2] = 40.0  # outside view 2
     err = cycle_error(warp)
-    fast = transitive_support(warp, err, tol_px=1.5, max_views=6)
+    m = Matches.from_dense(warp, torch.ones(n, n, h, w), err)
+    fast = transitive_support(m, tol_px=1.5, max_views=6)
     slow = _support_slow(warp, err, 1.5, 4.0)
-    assert torch.equal(fast, slow)
+    assert torch.equal(fast, slow[m.pairs[:, 0], m.pairs[:, 1]])
     assert fast.any() and (~fast).any()
-    assert not transitive_support(warp[:2, :2], err[:2, :2]).any()  # two views: no third view
+    two = Matches.from_dense(warp[:2, :2], torch.ones(2, 2, h, w), err[:2, :2])
+    assert not transitive_support(two).any()  # two views: no third view
+
+
+def test_transitive_support_uses_only_matched_third_views():
+    """Without the pairs (0, 2), (2, 0) the path 0 -> 2 -> 1 does not exist: the same as a dense set
+    where those pairs never agree (their cycle errors are infinite)."""
+    from ggpt.matching.cycle import transitive_support
+
+    torch.manual_seed(4)
+    n, h, w = 4, 5, 6
+    warp = pixel_grid(h, w).expand(n, n, h, w, 2).clone() + 0.3 * torch.randn(n, n, h, w, 2)
+    err = cycle_error(warp)
+    pairs = torch.tensor([[i, k] for i in range(n) for k in range(n) if i != k and {i, k} != {0, 2}])
+    sparse = transitive_support(Matches.from_dense(warp, torch.ones(n, n, h, w), err, pairs))
+    cut = err.clone()
+    cut[0, 2] = cut[2, 0] = float("inf")
+    slow = _support_slow(warp, cut, 1.5, 4.0)
+    assert torch.equal(sparse, slow[pairs[:, 0], pairs[:, 1]])
+    assert sparse.any()

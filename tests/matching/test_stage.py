@@ -5,11 +5,19 @@ from ggpt.geometry.camera import pixel_grid
 from ggpt.matching import MatchConfig, build_matcher, match_views
 
 
+class Dense:
+    """(N, N, ...) arrays of a ``Matches`` (``Matches.dense``), indexed [i, k] like the old layout."""
+
+    def __init__(self, warp, certainty, cycle_error):
+        self.warp, self.certainty, self.cycle_error = warp, certainty, cycle_error
+
+
 def test_match_views_on_a_plane_recovers_true_shifts_despite_the_prior(plane):
     views, prior, _, shift = plane(prior_offset=0.08)  # prior 8 px off
-    m = match_views(views, prior, MatchConfig())
+    sparse = match_views(views, prior, MatchConfig())
     n, h, w = len(views), views.height, views.width
-    assert m.warp.shape == (n, n, h, w, 2) and m.certainty.shape == (n, n, h, w)
+    assert sparse.warp.shape == (n * (n - 1), h, w, 2) and sparse.certainty.shape == (n * (n - 1), h, w)
+    m = Dense(*sparse.dense())
     assert (m.certainty[torch.arange(n), torch.arange(n)] == 0).all()
     assert torch.isinf(m.cycle_error[torch.arange(n), torch.arange(n)]).all()
     grid = pixel_grid(h, w)
@@ -27,7 +35,9 @@ def test_match_views_on_a_plane_recovers_true_shifts_despite_the_prior(plane):
 def test_pairs_without_overlap_are_skipped(plane):
     views, prior, _, _ = plane()
     prior.cameras.extrinsics[2, :3, :3] = torch.diag(torch.tensor([-1.0, 1.0, -1.0]))  # sees nothing of 0, 1
-    m = match_views(views, prior, MatchConfig())
+    sparse = match_views(views, prior, MatchConfig())
+    assert sparse.pair(0, 2) < 0 and sparse.pair(2, 1) < 0 and len(sparse.pairs) == 2
+    m = Dense(*sparse.dense())
     for i, k in [(0, 2), (1, 2)]:
         assert (m.certainty[i, k] == 0).all() and torch.isinf(m.cycle_error[i, k]).all()
         assert (m.warp[i, k] == -1).all()
@@ -65,7 +75,7 @@ def test_consistency_weighting_of_the_certainty(plane, monkeypatch):
     torch.manual_seed(0)
     weighted = match_views(views, prior, MatchConfig(matcher="weighted", cycle_sigma_px=1.0, cycle_sigma_alone_px=0.5))
     assert torch.equal(plain.warp, weighted.warp)
-    support = transitive_support(plain.warp, plain.cycle_error, config.support_px, config.support_views)
+    support = transitive_support(plain, config.support_px, config.support_views)
     assert support.any() and (~support).any()
     sigma = torch.where(support, 1.0, 0.5)
     expected = plain.certainty * torch.exp(-0.5 * (plain.cycle_error / sigma) ** 2)
@@ -101,5 +111,5 @@ def test_two_views_use_the_pair_sigma(plane, monkeypatch):
     torch.manual_seed(0)
     m = match_views(views, prior, MatchConfig(matcher="noisy", cycle_sigma_pair_px=0.4))
     expected = torch.exp(-0.5 * (m.cycle_error / 0.4) ** 2)
-    off = ~torch.eye(2, dtype=torch.bool)
-    assert torch.allclose(m.certainty[off], expected[off])
+    assert m.pairs.tolist() == [[0, 1], [1, 0]]
+    assert torch.allclose(m.certainty, expected)

@@ -33,10 +33,10 @@ def _slow_held_out(tracks: Tracks, cameras, views):
 
 def _tracks(room, per_view=64, seed=0):
     m_ba, _ = match_masks(room.matches)
-    eligible = m_ba.any(1)
+    eligible = room.matches.per_view_any(m_ba)
     av, ap = select_anchors(saliency(room.views.gray()), eligible, AnchorConfig(per_view=per_view))
     hv, hp = held_out_pixels(eligible, av, ap, per_view, seed)
-    return tracks_from_anchors(room.matches.warp, m_ba, av, ap), tracks_from_anchors(room.matches.warp, m_ba, hv, hp), \
+    return tracks_from_anchors(room.matches, m_ba, av, ap), tracks_from_anchors(room.matches, m_ba, hv, hp), \
         room.points[av, ap[:, 1], ap[:, 0]]
 
 
@@ -55,7 +55,7 @@ def test_held_out_error_matches_per_track_least_squares():
 def test_held_out_pixels_avoid_the_anchors_and_are_eligible():
     room = box_room(3, 64, 48)
     m_ba, _ = match_masks(room.matches)
-    eligible = m_ba.any(1)
+    eligible = room.matches.per_view_any(m_ba)
     av, ap = select_anchors(saliency(room.views.gray()), eligible, AnchorConfig(per_view=100))
     hv, hp = held_out_pixels(eligible, av, ap, 50)
     assert len(hv) == 150
@@ -100,9 +100,9 @@ def test_near_degenerate_ba_improves_held_out_error_or_keeps_the_prior():
     cams = box_cameras(4, w, h, focal=w / 2 / np.tan(np.deg2rad(7.5)), spread=0.3, seed=3)
     room = box_room(cameras=cams, noise_px=0.3)
     m_ba, _ = match_masks(room.matches)
-    eligible = m_ba.any(1)
+    eligible = room.matches.per_view_any(m_ba)
     av, ap = select_anchors(saliency(room.views.gray()), eligible, AnchorConfig(per_view=128))
-    tracks = tracks_from_anchors(room.matches.warp, m_ba, av, ap)
+    tracks = tracks_from_anchors(room.matches, m_ba, av, ap)
     # keep one other observation per track: two-view tracks
     g = torch.Generator().manual_seed(0)
     vis = tracks.visible.clone()
@@ -115,7 +115,7 @@ def test_near_degenerate_ba_improves_held_out_error_or_keeps_the_prior():
             vis[j, keep] = True
     tracks = Tracks(tracks.pixels, vis, tracks.anchor_view, tracks.anchor_pixel)
     hv, hp = held_out_pixels(eligible, av, ap, 64)
-    heldout = tracks_from_anchors(room.matches.warp, m_ba, hv, hp)
+    heldout = tracks_from_anchors(room.matches, m_ba, hv, hp)
     views = list(range(4))
     ba = bundle_adjust(cams, room.points[av, ap[:, 1], ap[:, 0]], tracks, views, BAConfig(focal_min_fov_deg=0.0))
     ok, reason, info = accept_ba(heldout, cams, ba.cameras, views)

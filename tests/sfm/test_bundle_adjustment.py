@@ -18,8 +18,8 @@ def room():
 
 def _ba_inputs(room, per_view=256):
     m_ba, _ = match_masks(room.matches)
-    views, pix = select_anchors(saliency(room.views.gray()), m_ba.any(1), AnchorConfig(per_view=per_view))
-    tracks = tracks_from_anchors(room.matches.warp, m_ba, views, pix)
+    views, pix = select_anchors(saliency(room.views.gray()), room.matches.per_view_any(m_ba), AnchorConfig(per_view=per_view))
+    tracks = tracks_from_anchors(room.matches, m_ba, views, pix)
     return tracks, room.points[views, pix[:, 1], pix[:, 0]]
 
 

@@ -49,8 +49,8 @@ def test_pipeline_refines_perturbed_cameras():
 
 def test_a_view_without_matches_is_reported_and_left_out(caplog):
     room = box_room(4, 64, 48)
-    room.matches.certainty[3] = 0.0
-    room.matches.certainty[:, 3] = 0.0
+    touches = (room.matches.pairs == 3).any(1)
+    room.matches.certainty[touches] = 0.0
     prior_cams = perturb_cameras(room.cameras, 1.0, 0.05)
     res = run_sfm(room.views, room.prior(prior_cams), room.matches)
     assert res.excluded_views == [3] and "000003" in caplog.text
@@ -78,10 +78,13 @@ def test_two_identical_views_give_no_points_from_that_pair_and_no_nan():
 
 
 def test_excluded_views_counts_both_directions():
-    m = torch.zeros(3, 3, 2, 2, dtype=torch.bool)
-    m[0, 1, 0, 0] = True  # 0 -> 1 only: 0 and 1 are matched, 2 is not
-    assert excluded_views(m) == [2]
-    assert excluded_views(m, min_matches=2) == [0, 1, 2]
+    from ggpt.types import Matches
+
+    matches = Matches.from_dense(torch.zeros(3, 3, 2, 2, 2), torch.zeros(3, 3, 2, 2), torch.zeros(3, 3, 2, 2))
+    m = torch.zeros(len(matches.pairs), 2, 2, dtype=torch.bool)
+    m[matches.pair(0, 1), 0, 0] = True  # 0 -> 1 only: 0 and 1 are matched, 2 is not
+    assert excluded_views(matches, m) == [2]
+    assert excluded_views(matches, m, min_matches=2) == [0, 1, 2]
 
 
 def test_without_ba_the_prior_cameras_are_used():

@@ -1,6 +1,20 @@
 import torch
 
 from ggpt.sfm.tracks import chain_tracks, matched_pixels, tracks_from_anchors, view_tracks
+from ggpt.types import Matches
+
+
+def _sparse(warp, mask, pairs=None):
+    """Matches of dense (N, N, ...) warps and the mask of its pairs."""
+    n, _, h, w, _ = warp.shape
+    m = Matches.from_dense(warp, torch.zeros(n, n, h, w), torch.zeros(n, n, h, w), pairs)
+    return m, mask[m.pairs[:, 0], m.pairs[:, 1]]
+
+
+def _dense(matches, mask):
+    out = torch.zeros(len(matches), len(matches), matches.height, matches.width, dtype=torch.bool)
+    out[matches.pairs[:, 0], matches.pairs[:, 1]] = mask
+    return out
 
 
 def test_tracks_match_a_loop():
@@ -9,7 +23,7 @@ def test_tracks_match_a_loop():
     mask = torch.rand(n, n, h, w) > 0.5
     views = torch.tensor([0, 1, 2, 2])
     pix = torch.tensor([[0, 0], [5, 4], [3, 2], [1, 3]])
-    tr = tracks_from_anchors(warp, mask, views, pix)
+    tr = tracks_from_anchors(*_sparse(warp, mask), views, pix)
     for j, (i, (u, v)) in enumerate(zip(views.tolist(), pix.tolist())):
         for k in range(n):
             if k == i:
@@ -27,11 +41,27 @@ def test_view_tracks_cover_every_matched_pixel():
     mask[1, 2, 2, 3] = True
     mask[1, 2, 0, 1] = True
     mask[0, 1, 1, 1] = True  # another view's match: not anchored in view 1
-    tr = view_tracks(torch.zeros(n, n, h, w, 2), mask, 1)
+    matches, sparse = _sparse(torch.zeros(n, n, h, w, 2), mask)
+    tr, local = view_tracks(matches, sparse, 1)
+    assert local == [1, 0, 2]  # the anchor view first, then the views it was matched to
     assert sorted(map(tuple, tr.anchor_pixel.tolist())) == [(1, 0), (3, 2)]
-    assert (tr.anchor_view == 1).all()
+    assert (tr.anchor_view == 0).all()  # local index of view 1
     assert sorted(tr.num_views.tolist()) == [2, 3]
-    assert len(matched_pixels(mask, 1, min_other_views=2)) == 1
+    assert len(matched_pixels(matches, sparse, 1)) == 2
+    # without the pair (1, 0) view 0 is not among the local views
+    matches, sparse = _sparse(torch.zeros(n, n, h, w, 2), mask, torch.tensor([[1, 2], [2, 1], [0, 1]]))
+    tr, local = view_tracks(matches, sparse, 1)
+    assert local == [1, 2] and sorted(tr.num_views.tolist()) == [2, 2]
+
+
+def test_tracks_skip_views_that_were_not_matched():
+    n, h, w = 3, 2, 2
+    warp = torch.randn(n, n, h, w, 2)
+    mask = torch.ones(n, n, h, w, dtype=torch.bool)
+    matches, sparse = _sparse(warp, mask, torch.tensor([[0, 1], [1, 0]]))
+    tr = tracks_from_anchors(matches, sparse, torch.tensor([0, 2]), torch.tensor([[1, 1], [0, 0]]))
+    assert tr.visible.tolist() == [[True, True, False], [False, False, True]]
+    assert (tr.pixels[0, 2] == -1).all()
 
 
 def _slow_chain(tracks, warp, mask, agree_px):
@@ -71,19 +101,20 @@ def test_chained_tracks_agree_with_a_per_track_twin_and_stay_exact():
     room = box_room(5, 48, 36, spread=1.2)
     _, m = match_masks(room.matches)
     # cut the direct links 0 <-> 3 and 0 <-> 4: tracks anchored in 0 must reach 3 and 4 through 1 and 2
-    m[0, 3:] = False
-    m[3:, 0] = False
+    for a, b in [(0, 3), (3, 0), (0, 4), (4, 0)]:
+        m[room.matches.pair(a, b)] = False
+    dense_warp, m_dense = room.matches.dense()[0], _dense(room.matches, m)
     g = torch.Generator().manual_seed(0)
     pix = torch.stack([torch.randint(0, 48, (300,), generator=g), torch.randint(0, 36, (300,), generator=g)], 1)
-    tracks = tracks_from_anchors(room.matches.warp, m, torch.zeros(300, dtype=torch.long), pix)
-    chained = chain_tracks(tracks, room.matches.warp, m, hops=1, agree_px=1.5)
-    slow_pix, slow_vis = _slow_chain(tracks, room.matches.warp, m, 1.5)
+    tracks = tracks_from_anchors(room.matches, m, torch.zeros(300, dtype=torch.long), pix)
+    chained = chain_tracks(tracks, room.matches, m, hops=1, agree_px=1.5)
+    slow_pix, slow_vis = _slow_chain(tracks, dense_warp, m_dense, 1.5)
     assert torch.equal(chained.visible, slow_vis)
     assert torch.allclose(chained.pixels[slow_vis], slow_pix[slow_vis], atol=1e-4)
     gained = chained.visible[:, 3:] & ~tracks.visible[:, 3:]
     assert gained.sum() > 50 and chained.num_views.float().mean() > tracks.num_views.float().mean()
     # exact matches chain to exact observations: the chained pixel is the projection of the anchor's point
-    truth = room.matches.warp[0, :, pix[:, 1], pix[:, 0]].permute(1, 0, 2)  # uncut exact warps 0 -> k
+    truth = dense_warp[0, :, pix[:, 1], pix[:, 0]].permute(1, 0, 2)  # uncut exact warps 0 -> k
     full = truth[:, 3:][gained]
     err = (chained.pixels[:, 3:][gained] - full).norm(dim=-1)
     assert err.median() < 0.01 and err.max() < 0.25  # bilinear lookups mix two walls near a corner

@@ -60,21 +60,41 @@ def gt_warp(gt: GroundTruth, occlusion_rel: float = 0.02) -> tuple[Tensor, Tenso
 
 
 def match_scores(matches: Matches, gt: GroundTruth, thresholds: MatchThresholds | None = None) -> dict[str, float]:
-    """``match_precision_2px`` and ``match_coverage`` (both in %) of ``matches`` against ``gt``."""
+    """``match_precision_2px`` and ``match_coverage`` (both in %) of ``matches`` against ``gt``.
+
+    Coverage counts the co-visible pixels of every ordered pair, matched or not (a pair that pair
+    selection left out covers nothing); precision counts the trusted matches of the matched pairs.
+    """
+    from ggpt.synth.correspondence import gt_correspondences
+
     t = thresholds or MatchThresholds()
-    warp_gt, covisible = gt_warp(gt, t.occlusion_rel)
     n = len(matches)
-    off_diag = ~torch.eye(n, dtype=torch.bool)[:, :, None, None]
-    m_dlt = (matches.certainty > t.conf_dlt) & (matches.cycle_error < t.cycle_px) & off_diag
-    has_gt = gt.valid[:, None].expand_as(m_dlt)
-    err = (matches.warp - warp_gt).norm(dim=-1)
-    correct = covisible & (err < t.correct_px)
-    scored = m_dlt & has_gt
+    scored_n = correct_n = covered_n = covisible_n = 0
+    errors = []
+    for i in range(n):
+        for k in range(n):
+            if i == k:
+                continue
+            warp_gt, covisible = gt_correspondences(gt.depths[i], gt.depths[k], gt.cameras.subset([i]),
+                                                    gt.cameras.subset([k]), rel_tol=t.occlusion_rel)
+            covisible_n += int(covisible.sum())
+            p = matches.pair(i, k)
+            if p < 0:
+                continue
+            m_dlt = (matches.certainty[p] > t.conf_dlt) & (matches.cycle_error[p] < t.cycle_px)
+            err = (matches.warp[p] - warp_gt).norm(dim=-1)
+            scored = m_dlt & gt.valid[i]
+            scored_n += int(scored.sum())
+            correct_n += int((scored & covisible & (err < t.correct_px)).sum())
+            covered_n += int((m_dlt & covisible).sum())
+            errors.append(err[scored & covisible])
+    errors = torch.cat(errors) if errors else torch.zeros(0)
     return {
-        "match_precision_2px": 100.0 * float((scored & correct).sum()) / max(int(scored.sum()), 1),
-        "match_coverage": 100.0 * float((m_dlt & covisible).sum()) / max(int(covisible.sum()), 1),
-        "median_error_px": float(err[scored & covisible].median()) if bool((scored & covisible).any()) else float("nan"),
-        "matches": int(m_dlt.sum()),
+        "match_precision_2px": 100.0 * correct_n / max(scored_n, 1),
+        "match_coverage": 100.0 * covered_n / max(covisible_n, 1),
+        "median_error_px": float(errors.median()) if len(errors) else float("nan"),
+        "matches": int(sum(int(((matches.certainty[p] > t.conf_dlt) & (matches.cycle_error[p] < t.cycle_px)).sum())
+                           for p in range(len(matches.pairs)))),
     }
 
 

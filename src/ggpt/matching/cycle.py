@@ -34,8 +34,24 @@ def _sample_channels_first(field: Tensor, pixels: Tensor) -> tuple[Tensor, Tenso
     return out, inside
 
 
+def pair_cycle_error(forward: Tensor, backward: Tensor) -> Tensor:
+    """Cycle error E(u) = |T_ki(T_ik(u)) - u| of one ordered pair.
+
+    Args:
+        forward: (H, W, 2) T_ik, pixel (x, y) in view k of every pixel u of view i.
+        backward: (H', W', 2) T_ki, pixel in view i of every pixel of view k.
+    Returns:
+        (H, W) error in pixels; inf where T_ik(u) falls outside view k or is not finite.
+    """
+    h, w = forward.shape[:2]
+    grid = pixel_grid(h, w, device=forward.device, dtype=forward.dtype)
+    returned, inside = sample_bilinear(backward[None], forward[None])
+    e = (returned[0] - grid).square().sum(-1).sqrt()
+    return torch.where(inside[0] & torch.isfinite(e), e, torch.full_like(e, float("inf")))
+
+
 def cycle_error(warp: Tensor) -> Tensor:
-    """Cycle error E[i, k, u] = |T[k, i, T[i, k, u]] - u| for all ordered pairs at once.
+    """Cycle error E[i, k, u] = |T[k, i, T[i, k, u]] - u| for all ordered pairs of dense (N, N, ...) warps.
 
     Args:
         warp: (N, N, H, W, 2) T[i, k, v, u] = pixel (x, y) in view k of pixel (u, v) of view i.
@@ -44,52 +60,48 @@ def cycle_error(warp: Tensor) -> Tensor:
         finite, and on the diagonal (a view is not matched to itself).
     """
     n, _, h, w, _ = warp.shape
-    grid = pixel_grid(h, w, device=warp.device, dtype=warp.dtype).permute(2, 0, 1)
-    err = torch.empty(n, n, h, w, dtype=warp.dtype, device=warp.device)
-    for i in range(n):  # one source view at a time keeps memory at O(N H W)
-        back = warp[:, i].permute(0, 3, 1, 2)  # T[k, i], channels first
-        returned, inside = _sample_channels_first(back, warp[i])  # T[k, i] looked up at T[i, k, u]
-        e = (returned - grid).square().sum(dim=1).sqrt()
-        err[i] = torch.where(inside & torch.isfinite(e), e, torch.full_like(e, float("inf")))
-    err[torch.arange(n), torch.arange(n)] = float("inf")
+    err = torch.full((n, n, h, w), float("inf"), dtype=warp.dtype, device=warp.device)
+    for i in range(n):
+        for k in range(n):
+            if i != k:
+                err[i, k] = pair_cycle_error(warp[i, k], warp[k, i])
     return err
 
 
-def transitive_support(warp: Tensor, cycle_err: Tensor, tol_px: float = 1.5, max_views: int = 6,
-                       cycle_px: float = 4.0) -> Tensor:
+def transitive_support(matches, tol_px: float = 1.5, max_views: int = 6, cycle_px: float = 4.0) -> Tensor:
     """Whether a match i -> k is confirmed through a third view: |T[j, k](T[i, j](u)) - T[i, k](u)| < tol.
 
-    A path through j counts only where both of its legs are cycle-consistent (error < ``cycle_px``).
-    For each pair the third views are the ``max_views`` ones that overlap most with both i and k
-    (share of cycle-consistent pixels), which bounds the cost at N^2 * max_views lookups.
+    A path through j counts only where both of its legs were matched and are cycle-consistent
+    (error < ``cycle_px``). For each pair the third views are the ``max_views`` ones that overlap
+    most with both i and k (share of cycle-consistent pixels), which bounds the cost at
+    P * max_views lookups.
 
     Args:
-        warp: (N, N, H, W, 2) warps T.
-        cycle_err: (N, N, H, W) cycle errors E (inf where there is no match).
+        matches: ``ggpt.types.Matches`` of P ordered pairs of N views.
     Returns:
-        (N, N, H, W) bool; False on the diagonal and everywhere when N < 3.
+        (P, H, W) bool; False everywhere when N < 3.
     """
-    n, _, h, w, _ = warp.shape
-    support = torch.zeros(n, n, h, w, dtype=torch.bool, device=warp.device)
+    n, pairs = matches.num_views, matches.pairs
+    warp, cycle_err = matches.warp, matches.cycle_error
+    support = torch.zeros(cycle_err.shape, dtype=torch.bool, device=warp.device)
     if n < 3:
         return support
-    consistent = cycle_err < cycle_px
-    overlap = consistent.float().mean(dim=(2, 3))  # (N, N)
-    # channels-first legs (x, y, cycle error) of every pair, built once
-    legs = torch.cat([warp.permute(0, 1, 4, 2, 3),
-                      torch.where(consistent, cycle_err, torch.full_like(cycle_err, 1e3))[:, :, None]], dim=2)
-    for i in range(n):
-        for k in range(n):
-            if i == k:
-                continue
-            score = torch.minimum(overlap[i], overlap[:, k])
-            score[[i, k]] = 0.0
-            thirds = [j for j in torch.argsort(score, descending=True)[:max_views].tolist() if score[j] > 0]
-            if not thirds:
-                continue
-            # T[j, k] and its cycle error looked up at T[i, j](u), all third views j in one call
-            second, inside = _sample_channels_first(legs[thirds, k], warp[i, thirds])  # (J, 3, H, W), (J, H, W)
-            ok = inside & consistent[i, thirds] & (second[:, 2] < cycle_px)
-            close = (second[:, :2] - legs[i, k, None, :2]).square().sum(dim=1) < tol_px * tol_px
-            support[i, k] = (ok & close).any(dim=0)
+    consistent = cycle_err < cycle_px  # (P, H, W), 1 byte a pixel and pair
+    overlap = torch.zeros(n, n)
+    overlap[pairs[:, 0], pairs[:, 1]] = consistent.flatten(1).float().mean(1)
+    for p, (i, k) in enumerate(pairs.tolist()):
+        score = torch.minimum(overlap[i], overlap[:, k])
+        score[[i, k]] = 0.0
+        thirds = [j for j in torch.argsort(score, descending=True)[:max_views].tolist() if score[j] > 0]
+        if not thirds:
+            continue
+        first = matches.index[i, thirds]  # pairs (i, j) and (j, k), matched since their overlap is > 0
+        second_leg = matches.index[thirds, k]
+        legs = torch.cat([warp[second_leg].permute(0, 3, 1, 2),
+                          torch.where(consistent[second_leg], cycle_err[second_leg], 1e3)[:, None]], dim=1)
+        # T[j, k] and its cycle error looked up at T[i, j](u), all third views j in one call
+        second, inside = _sample_channels_first(legs, warp[first])  # (J, 3, H, W), (J, H, W)
+        ok = inside & consistent[first] & (second[:, 2] < cycle_px)
+        close = (second[:, :2] - warp[p].permute(2, 0, 1)[None]).square().sum(dim=1) < tol_px * tol_px
+        support[p] = (ok & close).any(dim=0)
     return support

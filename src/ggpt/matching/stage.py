@@ -1,4 +1,4 @@
-"""The matching stage: dense warps, certainties and cycle errors for all ordered pairs of views."""
+"""The matching stage: dense warps, certainties and cycle errors for the selected ordered pairs of views."""
 
 from __future__ import annotations
 
@@ -7,11 +7,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
+from torch import Tensor
 
 from ggpt.matching.base import build_matcher, expand_matchers
-from ggpt.matching.cycle import cycle_error, transitive_support
+from ggpt.matching.cycle import pair_cycle_error, transitive_support
 from ggpt.matching.default import FlowMatcherConfig, farneback_config
-from ggpt.matching.ensemble import ensemble, takes_second
+from ggpt.matching.pairs import select_pairs
 from ggpt.matching.prior_flow import prior_warps
 from ggpt.matching.sparse import PairCorrection, SparseConfig, consistent_matches, correct_warp, extract_features
 from ggpt.types import Matches, Prior, ValidationError, Views
@@ -58,80 +59,112 @@ class MatchConfig:
 
 
 def match_views(views: Views, prior: Prior | None, config: MatchConfig | None = None) -> Matches:
-    """Dense matches between all ordered pairs of views.
+    """Dense matches between the selected ordered pairs of views (``ggpt.matching.pairs``).
 
     Args:
         views: N images (N, H, W, 3) at working resolution.
         prior: the feed-forward prior at the same H, W; its projected points seed the default
-            matcher and decide which pairs overlap. ``None`` matches every pair from scratch.
-        config: which matcher(s) and options.
+            matcher and decide which pairs overlap and are matched. ``None`` matches every pair
+            from scratch.
+        config: which matcher(s), which pairs and options.
     Returns:
-        Matches with warp (N, N, H, W, 2), certainty (N, N, H, W) and cycle error (N, N, H, W);
-        where a classical matcher won, the certainty includes the cycle and third-view evidence
-        (see ``MatchConfig``).
-        Pairs that were not matched (and the diagonal) have certainty 0, cycle error inf and
-        warp (-1, -1).
+        Matches of P ordered pairs (both directions of each chosen pair) with warp (P, H, W, 2),
+        certainty (P, H, W) and cycle error (P, H, W); where a classical matcher won, the
+        certainty includes the cycle and third-view evidence (see ``MatchConfig``).
+
+    Memory: the result (16 bytes per pixel and pair) plus, while a pair is matched, a few (H, W)
+    maps per matcher and direction; the third-view check adds 1 byte per pixel and pair and
+    (``support_views`` x 3) float maps.
     """
     config = config or MatchConfig()
     if prior is not None and tuple(prior.points.shape[:3]) != (len(views), views.height, views.width):
         raise ValidationError(f"match_views: prior point maps {tuple(prior.points.shape[:3])} do not match "
                               f"views {(len(views), views.height, views.width)}")
     names = [m for name in (config.matcher, config.second) if name for m in expand_matchers(name)]
-    (result, weighted), *others = _match_all(views, prior, names, config)
-    for other, other_weighted in others:
-        weighted = torch.where(takes_second(result, other), other_weighted, weighted)
-        result = ensemble(result, other)
-    if weighted.any():
+    selection = select_pairs(prior, len(views), config.pairs, config.partners, config.min_overlap)
+    result, weighted = _match_pairs(views, prior, selection.pairs, names, config)
+    result.selection = selection
+    if weighted is not False:
         result = _consistency_weighting(result, weighted, config)
+        result.selection = selection
     return result
 
 
 def _consistency_weighting(m: Matches, weighted, config: MatchConfig) -> Matches:
-    """C <- C * exp(-E^2 / 2 sigma^2) where ``weighted``; sigma by third-view support (``MatchConfig``)."""
+    """C <- C * exp(-E^2 / 2 sigma^2) where ``weighted``; sigma by third-view support (``MatchConfig``).
+
+    ``weighted`` is True (everywhere) or a (P, H, W) bool.
+    """
     if len(m) < 3:
-        sigma = torch.full_like(m.cycle_error, config.cycle_sigma_pair_px)
+        support = None
     else:
-        support = transitive_support(m.warp, m.cycle_error, config.support_px, config.support_views)
-        sigma = torch.where(support, config.cycle_sigma_px, config.cycle_sigma_alone_px)
-    factor = torch.exp(-0.5 * (m.cycle_error / sigma) ** 2)
-    return Matches(warp=m.warp, certainty=torch.where(weighted, m.certainty * factor, m.certainty),
-                   cycle_error=m.cycle_error)
+        support = transitive_support(m, config.support_px, config.support_views)
+    certainty = m.certainty.clone()
+    for p in range(len(m.pairs)):
+        if support is None:
+            sigma = torch.full_like(m.cycle_error[p], config.cycle_sigma_pair_px)
+        else:
+            sigma = torch.where(support[p], config.cycle_sigma_px, config.cycle_sigma_alone_px)
+        factor = torch.exp(-0.5 * (m.cycle_error[p] / sigma) ** 2)
+        certainty[p] = certainty[p] * factor if weighted is True else torch.where(
+            weighted[p], certainty[p] * factor, certainty[p])
+    return Matches(m.pairs, m.warp, certainty, m.cycle_error, m.num_views)
 
 
-def _match_all(views: Views, prior: Prior | None, names: list[str], config: MatchConfig):
-    """Each matcher over all overlapping ordered pairs, from one initial warp per pair.
+def _match_pairs(views: Views, prior: Prior | None, pairs: Tensor, names: list[str], config: MatchConfig):
+    """Each matcher over the ordered ``pairs`` (both directions of each), ensembled per pair.
+
+    Both directions of a pair are matched together, so its cycle errors and the ensemble (the
+    smaller cycle error wins, per pixel) are done before the next pair: one set of (P, H, W)
+    arrays is held, whatever the number of matchers.
 
     Returns:
-        per matcher: Matches and, per pixel, whether the stage weights it.
+        Matches, and where the stage weights the certainty: False (nowhere), True (everywhere) or
+        a (P, H, W) bool (an ensemble of classical and learned matchers).
     """
     matchers = [build_matcher(name, config) for name in names]
+    flags = [bool(getattr(m, "consistency_weighting", False)) for m in matchers]
+    mixed = len(set(flags)) > 1
     n, h, w = len(views), views.height, views.width
-    warps = [torch.full((n, n, h, w, 2), UNMATCHED) for _ in names]
-    certainties = [torch.zeros(n, n, h, w) for _ in names]
+    index = torch.full((n, n), -1, dtype=torch.long)
+    index[pairs[:, 0], pairs[:, 1]] = torch.arange(len(pairs))
+    if bool((index[pairs[:, 1], pairs[:, 0]] < 0).any()):
+        raise ValidationError("match_views: every selected pair (i, k) needs (k, i) as well, for its cycle error")
+    p_all = len(pairs)
+    warp = torch.full((p_all, h, w, 2), UNMATCHED)
+    certainty = torch.zeros(p_all, h, w)
+    cyc = torch.full((p_all, h, w), float("inf"))
+    weighted = torch.zeros(p_all, h, w, dtype=torch.bool) if mixed else flags[0]
     starts = InitialWarps(views, prior, config) if prior is not None else None
-    for i in range(n):
-        init, visible = starts.for_view(i) if starts is not None else (None, None)
-        for k in range(n):
-            if k == i:
-                continue
-            if visible is not None and visible[k].float().mean() < config.min_overlap:
-                log.debug("matching: views %d -> %d overlap %.3f < %.3f, skipped", i, k,
-                          float(visible[k].float().mean()), config.min_overlap)
-                continue
-            for name, matcher, warp, certainty in zip(names, matchers, warps, certainties):
-                pair = matcher.match(views.images[i], views.images[k], None if init is None else init[k])
-                if tuple(pair.warp.shape) != (h, w, 2):
-                    raise ValidationError(f"matcher {name!r} returned a warp of shape {tuple(pair.warp.shape)} "
-                                          f"for views {i} -> {k}; expected {(h, w, 2)}")
-                warp[i, k] = pair.warp.float().cpu()
-                certainty[i, k] = pair.certainty.float().cpu().clamp(0.0, 1.0)
+    for a, b in pairs.tolist():
+        if a > b:
+            continue
+        pab, pba = int(index[a, b]), int(index[b, a])
+        init_ab = starts.warp(a, b) if starts is not None else None
+        init_ba = starts.warp(b, a) if starts is not None else None
+        for j, (name, matcher) in enumerate(zip(names, matchers)):
+            fw = _run(matcher, name, views, a, b, init_ab, (h, w))
+            bw = _run(matcher, name, views, b, a, init_ba, (h, w))
+            e_ab, e_ba = pair_cycle_error(fw.warp, bw.warp), pair_cycle_error(bw.warp, fw.warp)
+            for p, r, e in ((pab, fw, e_ab), (pba, bw, e_ba)):
+                take = e < cyc[p] if j else torch.ones_like(e, dtype=torch.bool)
+                warp[p] = torch.where(take[..., None], r.warp, warp[p])
+                certainty[p] = torch.where(take, r.certainty, certainty[p])
+                cyc[p] = torch.where(take, e, cyc[p])
+                if mixed:
+                    weighted[p] = torch.where(take, flags[j], weighted[p])
     if starts is not None and starts.features is not None:
         log.info("matching: %s", starts.summary())
-    out = []
-    for matcher, warp, certainty in zip(matchers, warps, certainties):
-        weighted = torch.full((n, n, h, w), bool(getattr(matcher, "consistency_weighting", False)))
-        out.append((Matches(warp=warp, certainty=certainty, cycle_error=cycle_error(warp)), weighted))
-    return out
+    return Matches(pairs, warp, certainty, cyc, n), weighted
+
+
+def _run(matcher, name: str, views: Views, i: int, k: int, init, shape: tuple[int, int]):
+    """One matcher on the ordered pair i -> k, checked, as float32 on the CPU with certainty in [0, 1]."""
+    pair = matcher.match(views.images[i], views.images[k], init)
+    if tuple(pair.warp.shape) != (*shape, 2):
+        raise ValidationError(f"matcher {name!r} returned a warp of shape {tuple(pair.warp.shape)} "
+                              f"for views {i} -> {k}; expected {(*shape, 2)}")
+    return type(pair)(pair.warp.float().cpu(), pair.certainty.float().cpu().clamp(0.0, 1.0))
 
 
 class InitialWarps:
@@ -147,21 +180,17 @@ class InitialWarps:
         self._pairs: dict[tuple[int, int], tuple] = {}
         self.corrections: dict[tuple[int, int], PairCorrection] = {}
 
-    def for_view(self, i: int):
-        """warp (N, H, W, 2) and visible (N, H, W) from view i (``prior_warps``), corrected where possible."""
-        init, visible = prior_warps(self.prior, i)
+    def warp(self, i: int, k: int) -> Tensor:
+        """The starting warp i -> k (H, W, 2): ``prior_warps``, corrected by sparse matches when enabled."""
+        init, _ = prior_warps(self.prior, i, [k])
         if self.features is None:
-            return init, visible
+            return init[0]
         cams = self.prior.cameras
-        for k in range(len(self.views)):
-            if k == i or visible[k].float().mean() < self.config.min_overlap:
-                continue
-            pa, pb = self._matches(i, k)
-            c = correct_warp(self.prior.points[i], cams.extrinsics[k], cams.intrinsics[k], init[k], pa, pb,
-                             self.config.sparse)
-            init[k] = c.warp
-            self.corrections[(i, k)] = c
-        return init, visible
+        pa, pb = self._matches(i, k)
+        c = correct_warp(self.prior.points[i], cams.extrinsics[k], cams.intrinsics[k], init[0], pa, pb,
+                         self.config.sparse)
+        self.corrections[(i, k)] = c
+        return c.warp
 
     def _matches(self, i: int, k: int):
         key = (min(i, k), max(i, k))

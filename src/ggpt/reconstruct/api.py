@@ -161,7 +161,7 @@ def reconstruct(input: str | Path, out: str | Path, config: ReconstructConfig | 
 
         t0 = time.perf_counter()
         g = ground(inputs.views, prior, match, sfm_config, config.grounding)
-        coverage = match_masks(g.matches, sfm_config.masks)[1].any(1).float().mean((1, 2)).numpy()
+        coverage = g.matches.per_view_any(match_masks(g.matches, sfm_config.masks)[1]).float().mean((1, 2)).numpy()
         sfm = g.sfm
         del g.matches
         arrays, sfm_meta = C.sfm_arrays(sfm)

@@ -121,22 +121,25 @@ class SparseEvidence:
     pairs: dict[tuple[int, int], tuple[Tensor, Tensor]]
 
 
-def sparse_evidence(gray: Tensor, views: list[int]) -> SparseEvidence:
-    """SIFT matches (mutual ratio test, fundamental-matrix MAGSAC) of every pair of ``views``.
+def sparse_evidence(gray: Tensor, views: list[int], pairs: list[tuple[int, int]] | None = None) -> SparseEvidence:
+    """SIFT matches (mutual ratio test, fundamental-matrix MAGSAC) of pairs of ``views``.
 
     Args:
         gray: (N, H, W) gray images in [0, 1].
+        pairs: the pairs (a, b), a < b, to match (default: every pair of ``views``).
     """
     from ggpt.matching.sparse import consistent_matches, extract_features
 
-    feats = dict(zip(views, extract_features(gray[views])))
-    pairs = {}
-    for i, a in enumerate(views):
-        for b in views[i + 1:]:
-            pa, pb = consistent_matches(feats[a], feats[b])
-            if len(pa):
-                pairs[(a, b)] = (torch.from_numpy(pa).double(), torch.from_numpy(pb).double())
-    return SparseEvidence(pairs)
+    if pairs is None:
+        pairs = [(a, b) for i, a in enumerate(views) for b in views[i + 1:]]
+    used = sorted({v for pair in pairs for v in pair})
+    feats = dict(zip(used, extract_features(gray[used]))) if used else {}
+    out = {}
+    for a, b in pairs:
+        pa, pb = consistent_matches(feats[a], feats[b])
+        if len(pa):
+            out[(a, b)] = (torch.from_numpy(pa).double(), torch.from_numpy(pb).double())
+    return SparseEvidence(out)
 
 
 def symmetric_epipolar_distance(pa: Tensor, pb: Tensor, F: Tensor) -> Tensor:

@@ -157,9 +157,9 @@ def bench_ba_synthetic(num_views: int = 8, width: int = 518, height: int = 388, 
     prior = room.prior(cams, point_noise=point_noise)
     t0 = time.perf_counter()
     m_ba, _ = match_masks(room.matches, config.masks)
-    anchor_view, anchor_pixel = select_anchors(saliency(room.views.gray(), config.anchors.saliency), m_ba.any(1),
-                                               config.anchors)
-    tracks = tracks_from_anchors(room.matches.warp, m_ba, anchor_view, anchor_pixel)
+    anchor_view, anchor_pixel = select_anchors(saliency(room.views.gray(), config.anchors.saliency),
+                                               room.matches.per_view_any(m_ba), config.anchors)
+    tracks = tracks_from_anchors(room.matches, m_ba, anchor_view, anchor_pixel)
     t_anchor = time.perf_counter() - t0
     t0 = time.perf_counter()
     ba = bundle_adjust(cams, prior.points[anchor_view, anchor_pixel[:, 1], anchor_pixel[:, 0]], tracks, None,
@@ -258,8 +258,9 @@ def pair_counts(matches, config, min_matches: int = 100) -> dict[str, int]:
     from ggpt.sfm.masks import match_masks
 
     m_ba, m_dlt = match_masks(matches, config.masks)
-    return {f"pairs_{min_matches}_ba": int((m_ba.sum((2, 3)) >= min_matches).sum()),
-            f"pairs_{min_matches}_dlt": int((m_dlt.sum((2, 3)) >= min_matches).sum())}
+    return {f"pairs_{min_matches}_ba": int((m_ba.flatten(1).sum(1) >= min_matches).sum()),
+            f"pairs_{min_matches}_dlt": int((m_dlt.flatten(1).sum(1) >= min_matches).sum()),
+            "matched_pairs": len(matches.pairs)}
 
 
 def issue_metrics(scene, matches, res, time_matching_s: float, time_sfm_s: float | None = None) -> dict[str, float]:

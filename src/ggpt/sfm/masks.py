@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import torch
 from torch import Tensor
 
 from ggpt.types import Matches
@@ -23,21 +22,19 @@ def cycle_mask(matches: Matches, config: MaskConfig = MaskConfig()) -> Tensor:
     """M: matches that are cycle-consistent and land inside the target image.
 
     Returns:
-        (N, N, H, W) bool; the diagonal (a view matched to itself) is False.
+        (P, H, W) bool, one map per matched pair (``matches.pairs``).
     """
-    n, _, h, w, _ = matches.warp.shape
+    h, w = matches.height, matches.width
     x, y = matches.warp[..., 0], matches.warp[..., 1]
     inside = (x >= -0.5) & (x <= w - 0.5) & (y >= -0.5) & (y <= h - 0.5)  # False for NaN
-    m = (matches.cycle_error < config.cycle_px) & inside
-    m[torch.arange(n), torch.arange(n)] = False
-    return m
+    return (matches.cycle_error < config.cycle_px) & inside
 
 
 def match_masks(matches: Matches, config: MaskConfig = MaskConfig()) -> tuple[Tensor, Tensor]:
     """M_BA = [C > ε_BA] ⊙ M and M_DLT = [C > ε_DLT] ⊙ M.
 
     Returns:
-        (M_BA, M_DLT), each (N, N, H, W) bool.
+        (M_BA, M_DLT), each (P, H, W) bool (1 byte a pixel and matched pair).
     """
     if config.conf_ba < config.conf_dlt:
         raise ValueError(f"MaskConfig: expected conf_ba >= conf_dlt, got {config.conf_ba} < {config.conf_dlt}")

@@ -15,7 +15,7 @@ from ggpt.sfm.bundle_adjustment import BAConfig, bundle_adjust, weak_views
 from ggpt.sfm.guidance import guidance_maps
 from ggpt.sfm.masks import MaskConfig, match_masks
 from ggpt.sfm.tracks import Tracks, chain_tracks, tracks_from_anchors, view_tracks
-from ggpt.sfm.triangulation import DLTConfig, filter_points, fundamental_matrices, triangulate_dlt
+from ggpt.sfm.triangulation import DLTConfig, filter_points, triangulate_dlt
 from ggpt.types import Cameras, Matches, Prior, SfMResult, ValidationError, Views
 
 log = logging.getLogger(__name__)
@@ -39,21 +39,23 @@ class SfMConfig:
     min_view_cells: int = 4  # ... or with observations in fewer cells of a 4 x 4 grid
 
 
-def excluded_views(m_dlt: Tensor, min_matches: int = 1) -> list[int]:
+def excluded_views(matches: Matches, m_dlt: Tensor, min_matches: int = 1) -> list[int]:
     """Views with fewer than ``min_matches`` trusted matches to any other view, in either direction.
 
     Args:
-        m_dlt: (N, N, H, W) bool.
+        matches: the matched pairs; m_dlt: (P, H, W) bool.
     """
-    pair = m_dlt.sum((2, 3))  # (N, N) matches i -> k
-    per_view = pair.sum(1) + pair.sum(0) - 2 * pair.diagonal()
+    counts = m_dlt.flatten(1).sum(1)  # (P,) matches i -> k
+    per_view = torch.zeros(len(matches), dtype=torch.long)
+    per_view.index_add_(0, matches.pairs[:, 0], counts)
+    per_view.index_add_(0, matches.pairs[:, 1], counts)
     return [i for i in range(len(per_view)) if int(per_view[i]) < min_matches]
 
 
 def _check_inputs(views: Views, prior: Prior, matches: Matches) -> None:
     n, h, w = len(views), views.height, views.width
     shapes = {"views": (len(views), views.height, views.width), "prior": tuple(prior.points.shape[:3]),
-              "matches": (len(matches), *matches.warp.shape[2:4])}
+              "matches": (len(matches), matches.height, matches.width)}
     if any(s != (n, h, w) for s in shapes.values()):
         raise ValidationError("run_sfm: views, prior and matches disagree on (N, H, W): "
                               + ", ".join(f"{k} {v}" for k, v in shapes.items()))
@@ -65,7 +67,7 @@ def run_sfm(views: Views, prior: Prior, matches: Matches, config: SfMConfig = Sf
     Args:
         views: N images at working resolution (for saliency and point colours).
         prior: the feed-forward prediction (cameras and points initialise BA).
-        matches: dense matches between all pairs at the same resolution.
+        matches: dense matches of the selected pairs at the same resolution.
     Returns:
         SfMResult with the BA cameras, X_s, its observations, guidance maps and timings
         (``time_masks_s``, ``time_anchors_s``, ``time_ba_s``, ``time_dlt_s``, ``time_guidance_s``,
@@ -82,13 +84,15 @@ def run_sfm(views: Views, prior: Prior, matches: Matches, config: SfMConfig = Sf
         clock = now
 
     m_ba, m_dlt = match_masks(matches, config.masks)
-    excluded = excluded_views(m_dlt, config.min_view_matches)
+    excluded = excluded_views(matches, m_dlt, config.min_view_matches)
     if excluded:
         log.warning("views %s have no trusted matches to any other view; they keep the prior's cameras and "
                     "are left out of BA and DLT", [views.names[i] for i in excluded])
+        out = torch.zeros(len(views), dtype=torch.bool)
+        out[excluded] = True
+        touched = out[matches.pairs[:, 0]] | out[matches.pairs[:, 1]]
         for m in (m_ba, m_dlt):
-            m[excluded] = False
-            m[:, excluded] = False
+            m[touched] = False
     included = [i for i in range(len(views)) if i not in excluded]
     lap("masks")
 
@@ -100,7 +104,7 @@ def run_sfm(views: Views, prior: Prior, matches: Matches, config: SfMConfig = Sf
     lap("ba")
     timings["time_anchors_s"] = report.pop("time_anchors_s", 0.0)  # anchors and tracks, part of BA's lap
     timings["time_ba_s"] -= timings["time_anchors_s"]
-    points, colors, obs_point, obs_view, obs_pixel = triangulate_views(views, matches.warp, m_dlt, included,
+    points, colors, obs_point, obs_view, obs_pixel = triangulate_views(views, matches, m_dlt, included,
                                                                        cameras, config.dlt)
     lap("dlt")
     guidance, mask = guidance_maps(points, obs_point, obs_view, cameras)
@@ -119,7 +123,7 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
     statistics (``ba_tracks``, ``ba_obs_per_track``), the held views and the held-out errors.
     """
     t0 = time.perf_counter()
-    eligible = m_ba.any(1)  # (N, H, W): the anchor view plus >= 1 other
+    eligible = matches.per_view_any(m_ba)  # (N, H, W): the anchor view plus >= 1 other
     anchor_view, anchor_pixel = select_anchors(saliency(views.gray(), config.anchors.saliency), eligible,
                                                config.anchors)
     tracks = _tracks(matches, m_ba, anchor_view, anchor_pixel, config)
@@ -145,7 +149,8 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
     if not ba.converged:
         return prior.cameras, {**report, "ba_decision": "failed", "ba_reason": ba.message}
     accepted, reason, numbers = accept_ba(heldout, prior.cameras, ba.cameras, included, config.acceptance,
-                                          evidence=lambda: sparse_evidence(views.gray(), included))
+                                          evidence=lambda: sparse_evidence(views.gray(), included,
+                                                                           _unordered(matches, included)))
     report.update(numbers)
     if not accepted:
         log.warning("bundle adjustment rejected (%s); keeping the prior's cameras", reason)
@@ -154,31 +159,46 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
     return ba.cameras, {**report, "ba_decision": "accepted", "ba_reason": reason}
 
 
+def _unordered(matches: Matches, views: list[int]) -> list[tuple[int, int]] | None:
+    """The matched pairs (a, b), a < b, of ``views``; None (every pair) when no pair selection happened."""
+    if matches.selection is None or getattr(matches.selection, "all_pairs", True):
+        return None
+    keep = set(views)
+    return sorted({(min(i, k), max(i, k)) for i, k in matches.pairs.tolist() if i in keep and k in keep})
+
+
 def _tracks(matches: Matches, mask: Tensor, view: Tensor, pixel: Tensor, config: SfMConfig) -> Tracks:
-    tracks = tracks_from_anchors(matches.warp, mask, view, pixel)
-    return chain_tracks(tracks, matches.warp, mask, config.chain_hops, config.chain_agree_px) if config.chain_hops \
+    tracks = tracks_from_anchors(matches, mask, view, pixel)
+    return chain_tracks(tracks, matches, mask, config.chain_hops, config.chain_agree_px) if config.chain_hops \
         else tracks
 
 
-def triangulate_views(views: Views, warp: Tensor, m_dlt: Tensor, included: list[int], cameras: Cameras,
+def triangulate_views(views: Views, matches: Matches, m_dlt: Tensor, included: list[int], cameras: Cameras,
                       config: DLTConfig = DLTConfig()) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
     """Triangulate the tracks anchored at every M_DLT pixel of the included views and filter them.
+
+    Each anchor view is one batch over the views it was matched to (``view_tracks``), so the
+    work per track grows with its number of partners, not with N; memory peaks at one view's
+    tracks (H W (L 9 + 24) bytes for L partners) plus the kept points.
 
     Returns:
         points (M, 3), colors (M, 3), obs_point (K,), obs_view (K,), obs_pixel (K, 2).
     """
-    F = fundamental_matrices(cameras)
-    proj = cameras.proj
     out: list[tuple[Tensor, ...]] = []
     offset = 0
-    for i in included if len(included) >= 2 else []:  # one batch per anchor view bounds memory
-        tr = view_tracks(warp, m_dlt, i)
-        X = triangulate_dlt(tr.pixels, tr.visible, proj, chunk_size=config.chunk_size)
-        keep = filter_points(X, tr.pixels, tr.visible, tr.anchor_view, cameras, config, F)
+    keep_views = torch.zeros(len(views), dtype=torch.bool)
+    keep_views[included] = True
+    for i in included if len(included) >= 2 else []:
+        tr, local = view_tracks(matches, m_dlt, i)
+        inc = keep_views[local]
+        tr = Tracks(tr.pixels, tr.visible & inc[None], tr.anchor_view, tr.anchor_pixel)
+        cams = cameras.subset(local)
+        X = triangulate_dlt(tr.pixels, tr.visible, cams.proj, chunk_size=config.chunk_size)
+        keep = filter_points(X, tr.pixels, tr.visible, tr.anchor_view, cams, config)
         tr, X = tr.subset(keep), X[keep]
         j, k = torch.nonzero(tr.visible, as_tuple=True)
         col = views.images[i, tr.anchor_pixel[:, 1], tr.anchor_pixel[:, 0]]
-        out.append((X, col, j + offset, k, tr.pixels[j, k]))
+        out.append((X, col, j + offset, torch.tensor(local)[k], tr.pixels[j, k]))
         offset += len(X)
     if not out:
         z = torch.zeros(0, dtype=torch.long)

@@ -95,7 +95,7 @@ def exact_matches(points: Tensor, cameras: Cameras, noise_px: float = 0.0, seed:
         g = torch.Generator().manual_seed(seed)
         warp = warp + noise_px * torch.randn(warp.shape, generator=g)
     cycle = torch.where(inside, torch.zeros_like(x), torch.full_like(x, torch.inf))
-    return Matches(warp, inside.float(), cycle)
+    return Matches.from_dense(warp, inside.float(), cycle)
 
 
 def box_room(n: int = 4, width: int = 64, height: int = 48, noise_px: float = 0.0, seed: int = 0,

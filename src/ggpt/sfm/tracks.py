@@ -1,7 +1,9 @@
 """Multi-view tracks from dense pairwise matches.
 
 A track anchored at (i, u, v) is the anchor pixel (u, v) of view i plus T[i, k, v, u] in every
-view k where the mask holds (paper Sec. 3.1, V^j = {k | M[i, k, u, v] = 1}).
+view k matched to view i where the mask holds (paper Sec. 3.1, V^j = {k | M[i, k, u, v] = 1}).
+Matches are stored per matched pair (``ggpt.types.Matches``); a track is (N, 2) pixels + (N,)
+flags, so M tracks cost M N 9 bytes (``view_tracks`` keeps only the anchor's matched views).
 """
 
 from __future__ import annotations
@@ -10,6 +12,8 @@ from dataclasses import dataclass
 
 import torch
 from torch import Tensor
+
+from ggpt.types import Matches
 
 
 @dataclass
@@ -41,40 +45,74 @@ class Tracks:
         return self.visible.sum(1)
 
 
-def tracks_from_anchors(warp: Tensor, mask: Tensor, anchor_view: Tensor, anchor_pixel: Tensor) -> Tracks:
-    """Gather the tracks of given anchors, vectorised.
+def _rows_by_view(anchor_view: Tensor, n: int) -> list[Tensor]:
+    """Indices of the anchors in each of the N views."""
+    order = torch.argsort(anchor_view, stable=True)
+    counts = torch.bincount(anchor_view, minlength=n).tolist()
+    return list(torch.split(order, counts))
+
+
+def tracks_from_anchors(matches: Matches, mask: Tensor, anchor_view: Tensor, anchor_pixel: Tensor) -> Tracks:
+    """Gather the tracks of given anchors through the matched pairs.
 
     Args:
-        warp: (N, N, H, W, 2) T[i, k, v, u] = pixel (x, y) in view k of pixel (u, v) of view i.
-        mask: (N, N, H, W) bool, which matches to use (M_BA or M_DLT).
+        matches: P matched ordered pairs of N views (``ggpt.types.Matches``).
+        mask: (P, H, W) bool, which matches to use (M_BA or M_DLT).
         anchor_view: (M,) long view of each anchor.
         anchor_pixel: (M, 2) long (u, v) of each anchor.
     Returns:
-        Tracks with pixels (M, N, 2) and visible (M, N).
+        Tracks with pixels (M, N, 2) and visible (M, N); views not matched to the anchor's view
+        are not visible (their pixels are -1).
     """
-    i, u, v = anchor_view, anchor_pixel[:, 0], anchor_pixel[:, 1]
-    pixels = warp[i, :, v, u].clone()  # (M, N, 2): advanced indices first, the sliced view axis after
-    visible = mask[i, :, v, u].clone()
-    rows = torch.arange(len(i), device=i.device)
-    pixels[rows, i] = anchor_pixel.to(pixels.dtype)
-    visible[rows, i] = True
+    n, m = matches.num_views, len(anchor_view)
+    pixels = torch.full((m, n, 2), -1.0, dtype=matches.warp.dtype)
+    visible = torch.zeros(m, n, dtype=torch.bool)
+    rows_of = _rows_by_view(anchor_view, n)
+    for p, (i, k) in enumerate(matches.pairs.tolist()):
+        rows = rows_of[i]
+        if len(rows):
+            u, v = anchor_pixel[rows, 0], anchor_pixel[rows, 1]
+            pixels[rows, k] = matches.warp[p, v, u]
+            visible[rows, k] = mask[p, v, u]
+    rows = torch.arange(m)
+    pixels[rows, anchor_view] = anchor_pixel.to(pixels.dtype)
+    visible[rows, anchor_view] = True
     return Tracks(pixels, visible, anchor_view, anchor_pixel)
 
 
-def matched_pixels(mask: Tensor, view: int, min_other_views: int = 1) -> Tensor:
-    """(P, 2) long (u, v) pixels of ``view`` matched (under ``mask``) to at least ``min_other_views`` views."""
-    count = mask[view].sum(0)  # (H, W)
-    v, u = torch.nonzero(count >= min_other_views, as_tuple=True)
+def matched_pixels(matches: Matches, mask: Tensor, view: int) -> Tensor:
+    """(P', 2) long (u, v) pixels of ``view`` matched (under ``mask``) to at least one other view."""
+    _, ps = matches.outgoing(view)
+    any_ = torch.zeros(matches.height, matches.width, dtype=torch.bool)
+    for p in ps:
+        any_ |= mask[p]
+    v, u = torch.nonzero(any_, as_tuple=True)
     return torch.stack([u, v], dim=1)
 
 
-def view_tracks(warp: Tensor, mask: Tensor, view: int) -> Tracks:
-    """All tracks anchored in ``view`` at pixels with at least one other observation (the DLT set)."""
-    pix = matched_pixels(mask, view)
-    return tracks_from_anchors(warp, mask, torch.full((len(pix),), view, dtype=torch.long, device=pix.device), pix)
+def view_tracks(matches: Matches, mask: Tensor, view: int) -> tuple[Tracks, list[int]]:
+    """All tracks anchored in ``view`` at pixels with at least one other observation (the DLT set).
+
+    Returns:
+        Tracks over the L local views (``view`` first, then the views it was matched to), so that
+        their cost does not grow with N, and the global indices of those L views.
+    """
+    ks, ps = matches.outgoing(view)
+    local = [view, *ks]
+    pix = matched_pixels(matches, mask, view)
+    m = len(pix)
+    pixels = torch.full((m, len(local), 2), -1.0, dtype=matches.warp.dtype)
+    visible = torch.zeros(m, len(local), dtype=torch.bool)
+    u, v = pix[:, 0], pix[:, 1]
+    for j, p in enumerate(ps, start=1):
+        pixels[:, j] = matches.warp[p, v, u]
+        visible[:, j] = mask[p, v, u]
+    pixels[:, 0] = pix.to(pixels.dtype)
+    visible[:, 0] = True
+    return Tracks(pixels, visible, torch.zeros(m, dtype=torch.long), pix), local
 
 
-def chain_tracks(tracks: Tracks, warp: Tensor, mask: Tensor, hops: int = 1, agree_px: float = 1.5) -> Tracks:
+def chain_tracks(tracks: Tracks, matches: Matches, mask: Tensor, hops: int = 1, agree_px: float = 1.5) -> Tracks:
     """Extend tracks to the views they reach through the views they are already seen in.
 
     A track seen at p_k in view k is proposed at T[k, l](p_k) (bilinear) in every view l it is not
@@ -85,13 +123,13 @@ def chain_tracks(tracks: Tracks, warp: Tensor, mask: Tensor, hops: int = 1, agre
 
     Args:
         tracks: M tracks over N views.
-        warp: (N, N, H, W, 2) dense warps; mask: (N, N, H, W) bool, the trusted matches.
+        matches: the matched pairs; mask: (P, H, W) bool, the trusted matches.
     Returns:
         Tracks with the same anchors and more observations.
     """
     from ggpt.matching.cycle import sample_bilinear
 
-    n, _, h, w = mask.shape
+    n, h, w = matches.num_views, matches.height, matches.width
     pixels, visible = tracks.pixels.clone(), tracks.visible.clone()
     for _ in range(hops):
         total = torch.zeros_like(pixels, dtype=torch.float64)
@@ -99,23 +137,25 @@ def chain_tracks(tracks: Tracks, warp: Tensor, mask: Tensor, hops: int = 1, agre
         count = torch.zeros(pixels.shape[:2], dtype=torch.long)
         for k in range(n):
             rows = torch.nonzero(visible[:, k], as_tuple=True)[0]
-            if len(rows) == 0:
+            ls, ps = matches.outgoing(k)
+            if len(rows) == 0 or not ls:
                 continue
             p = pixels[rows, k]
             u = p[:, 0].round().long().clamp(0, w - 1)
             v = p[:, 1].round().long().clamp(0, h - 1)
-            ok = mask[k, :, v, u].T & ~visible[rows]  # (m, N): trusted onward links to unseen views
-            ok[:, k] = False
+            ok = mask[torch.tensor(ps)[:, None], v[None], u[None]].T & ~visible[rows][:, ls]  # (m, L): trusted
+            # onward links to unseen views
             if not bool(ok.any()):
                 continue
-            field = warp[k].permute(0, 1, 2, 3)  # (N, H, W, 2): T[k, l] for every l
-            cand, inside = sample_bilinear(field, p[None, :, None, :].expand(n, -1, -1, -1).contiguous())
-            cand, inside = cand[:, :, 0].permute(1, 0, 2).double(), inside[:, :, 0].T  # (m, N, 2), (m, N)
+            field = matches.warp[ps]  # (L, H, W, 2): T[k, l] for the views l matched to k
+            cand, inside = sample_bilinear(field, p[None, :, None, :].expand(len(ls), -1, -1, -1).contiguous())
+            cand, inside = cand[:, :, 0].permute(1, 0, 2).double(), inside[:, :, 0].T  # (m, L, 2), (m, L)
             ok &= inside & torch.isfinite(cand).all(-1)
             cand = torch.where(ok[..., None], cand, torch.zeros_like(cand))
-            total[rows] += cand
-            square[rows] += cand.square().sum(-1)
-            count[rows] += ok.long()
+            r, c = rows[:, None], torch.tensor(ls)[None, :]
+            total[r, c] += cand
+            square[r, c] += cand.square().sum(-1)
+            count[r, c] += ok.long()
         has = count > 0
         mean = total / count.clamp_min(1)[..., None]
         spread = (square / count.clamp_min(1) - mean.square().sum(-1)).clamp_min(0).sqrt()

@@ -1,0 +1,176 @@
+"""Which pairs of views to match: every view to its k best partners by the prior's co-visibility.
+
+Matching every ordered pair costs N (N - 1) dense flows; along a walk-through most of those pairs
+see nothing in common. The prior already says which views overlap: project view i's points into
+view k and count how many land inside its image, in front of it, at a depth that agrees with
+view k's own prior depth there (not hidden behind a wall). Each view keeps its ``partners``
+best-scoring views; the union of those choices (both directions of every chosen pair, since the
+cycle check of i -> k needs k -> i) is matched. If that graph falls apart into pieces, the best
+pair between two pieces is added until it is connected or no overlapping pair is left (views
+that overlap nothing are reported by the SfM stage, as before).
+
+Cost: the score projects a pixel subsample (``stride``) of every view into every camera, about
+N^2 H W / stride^2 projections; ``stride`` grows with N so that this stays near
+``SCORE_BUDGET`` (about a second on one core).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor
+
+from ggpt.geometry.camera import project, world_to_camera
+from ggpt.types import Prior
+
+log = logging.getLogger(__name__)
+
+SCORE_BUDGET = 64_000_000  # point projections the co-visibility score may cost
+
+
+@dataclass
+class PairSelection:
+    """The chosen ordered pairs and why.
+
+    Attributes:
+        pairs: (P, 2) long (i, k), both directions of every chosen pair, sorted.
+        visible: (N, N) share of view i's pixels whose prior point lands in view k's image in front
+            of it (the ``min_overlap`` rule; NaN without a prior).
+        score: (N, N) symmetric co-visibility min(c[i, k], c[k, i]), c the share that also agrees
+            with view k's prior depth (NaN without a prior).
+        all_pairs: whether every candidate pair was kept (no selection happened).
+        bridges: unordered pairs added to connect the graph.
+        isolated: views with no pair at all.
+    """
+
+    pairs: Tensor
+    visible: Tensor
+    score: Tensor
+    all_pairs: bool
+    bridges: list[tuple[int, int]] = field(default_factory=list)
+    isolated: list[int] = field(default_factory=list)
+
+    def summary(self) -> dict:
+        n = self.visible.shape[0]
+        return {"matched_pairs": len(self.pairs), "all_ordered_pairs": n * (n - 1), "all_pairs": self.all_pairs,
+                "bridges": [list(b) for b in self.bridges], "isolated_views": self.isolated}
+
+
+def score_stride(n: int, h: int, w: int, budget: int = SCORE_BUDGET) -> int:
+    """Pixel stride of the co-visibility score: 1 while N^2 H W projections fit ``budget``."""
+    return max(1, math.ceil(math.sqrt(n * n * h * w / budget)))
+
+
+def covisibility(prior: Prior, stride: int = 1, depth_tol: float = 0.15) -> tuple[Tensor, Tensor]:
+    """Co-visibility of every ordered pair of views under the prior.
+
+    Args:
+        prior: points (N, H, W, 3) and cameras.
+        stride: every ``stride``-th pixel of each view (rows and columns) is projected.
+        depth_tol: a projected point agrees with view k when its depth is within this fraction
+            of view k's prior depth at the nearest pixel.
+    Returns:
+        visible (N, N): share of view i's sampled pixels inside view k's image and in front of it;
+        agree (N, N): the share that also agrees with view k's depth. Both 0 on the diagonal.
+    """
+    n, h, w, _ = prior.points.shape
+    ext, K = prior.cameras.extrinsics, prior.cameras.intrinsics
+    depth = world_to_camera(prior.points.reshape(n, -1, 3), ext)[..., 2].reshape(n, h, w)
+    visible, agree = torch.zeros(n, n), torch.zeros(n, n)
+    for i in range(n):
+        pts = prior.points[i, ::stride, ::stride].reshape(1, -1, 3)
+        pix, z = project(pts.expand(n, -1, -1), ext, K)  # (N, M, 2), (N, M)
+        x, y = pix[..., 0], pix[..., 1]
+        inside = (z > 0) & (x >= -0.5) & (x <= w - 0.5) & (y >= -0.5) & (y <= h - 0.5)
+        u = x.round().long().clamp(0, w - 1)
+        v = y.round().long().clamp(0, h - 1)
+        d = depth[torch.arange(n)[:, None], v, u]  # (N, M) view k's own depth where the point lands
+        ok = inside & ((z - d).abs() <= depth_tol * d.abs())
+        visible[i] = inside.float().mean(1)
+        agree[i] = ok.float().mean(1)
+    visible.fill_diagonal_(0.0)
+    agree.fill_diagonal_(0.0)
+    return visible, agree
+
+
+def all_ordered_pairs(n: int) -> Tensor:
+    i, k = torch.nonzero(~torch.eye(n, dtype=torch.bool), as_tuple=True)
+    return torch.stack([i, k], 1)
+
+
+def select_pairs(prior: Prior | None, num_views: int, mode: str = "auto", partners: int = 8,
+                 min_overlap: float = 0.05) -> PairSelection:
+    """The ordered pairs ``match_views`` matches.
+
+    Candidates are the pairs where each view's prior points land in the other's image for at
+    least ``min_overlap`` of its pixels (both directions; a one-way overlap fails the cycle check
+    anyway). ``mode`` "all", or N <= ``partners`` + 1, keeps every candidate; "auto" keeps each
+    view's ``partners`` best candidates by ``covisibility`` agreement and connects the graph.
+    Without a prior every ordered pair is matched.
+    """
+    if mode not in ("auto", "all"):
+        raise ValueError(f"pair selection: expected 'auto' or 'all', got {mode!r}")
+    n = num_views
+    if prior is None:
+        nan = torch.full((n, n), float("nan"))
+        return PairSelection(all_ordered_pairs(n), nan, nan.clone(), True)
+    _, h, w, _ = prior.points.shape
+    visible, agree = covisibility(prior, score_stride(n, h, w))
+    cand = (visible >= min_overlap) & (visible.T >= min_overlap)
+    cand.fill_diagonal_(False)
+    score = torch.minimum(agree, agree.T)
+    everything = mode == "all" or n <= partners + 1
+    if everything:
+        chosen = cand.clone()
+        bridges: list[tuple[int, int]] = []
+    else:
+        ranked = torch.where(cand, score, torch.full_like(score, -1.0))
+        chosen = torch.zeros(n, n, dtype=torch.bool)
+        top = ranked.topk(min(partners, n - 1), dim=1)
+        for i in range(n):
+            keep = top.indices[i][top.values[i] > 0]
+            chosen[i, keep] = True
+        chosen = chosen | chosen.T
+        bridges = _connect(chosen, cand, score)
+    isolated = [i for i in range(n) if not bool(chosen[i].any())]
+    i, k = torch.nonzero(chosen, as_tuple=True)
+    sel = PairSelection(torch.stack([i, k], 1), visible, score, everything, bridges, isolated)
+    log.info("pair selection: %d of %d ordered pairs (%s)%s", len(sel.pairs), n * (n - 1),
+             "all candidates" if everything else f"{partners} partners a view",
+             f", {len(bridges)} bridging pair(s) added" if bridges else "")
+    return sel
+
+
+def components(adjacency: Tensor) -> list[int]:
+    """Connected-component label of every node of a symmetric (N, N) bool graph (breadth first)."""
+    n = adjacency.shape[0]
+    label = [-1] * n
+    for s in range(n):
+        if label[s] >= 0:
+            continue
+        label[s], queue = s, [s]
+        while queue:
+            a = queue.pop()
+            for b in torch.nonzero(adjacency[a], as_tuple=True)[0].tolist():
+                if label[b] < 0:
+                    label[b] = s
+                    queue.append(b)
+    return label
+
+
+def _connect(chosen: Tensor, cand: Tensor, score: Tensor) -> list[tuple[int, int]]:
+    """Add the best-scoring candidate pair between two components until one is left (in place)."""
+    added = []
+    while True:
+        label = torch.tensor(components(chosen))
+        across = cand & (label[:, None] != label[None, :])
+        # views without any pair are isolated, not a piece to bridge to, unless a candidate exists
+        if not bool(across.any()):
+            return added
+        s = torch.where(across, score, torch.full_like(score, -1.0))
+        a, b = divmod(int(s.argmax()), s.shape[1])
+        chosen[a, b] = chosen[b, a] = True
+        added.append((min(a, b), max(a, b)))

@@ -1,0 +1,96 @@
+import torch
+
+from ggpt.matching.pairs import components, covisibility, score_stride, select_pairs
+
+
+def _plane_prior(xs, width=32, height=24, f=30.0, depth_noise=None):
+    """A plane at z = 1 seen by cameras at x = xs (looking along +z); the prior is exact."""
+    from ggpt.geometry.camera import depth_to_world
+    from ggpt.types import Cameras, Prior
+
+    n = len(xs)
+    K = torch.tensor([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1]]).expand(n, 3, 3).clone()
+    E = torch.eye(4).repeat(n, 1, 1)
+    E[:, 0, 3] = -torch.tensor(xs, dtype=torch.float32)
+    depths = torch.ones(n, height, width) if depth_noise is None else depth_noise
+    points = depth_to_world(depths, E, K)
+    return Prior(points, torch.ones(n, height, width), Cameras(E, K, width, height))
+
+
+def _covisibility_slow(prior, stride, tol):
+    """Every sampled pixel of every view projected into every camera, one at a time."""
+    n, h, w, _ = prior.points.shape
+    E, K = prior.cameras.extrinsics.double(), prior.cameras.intrinsics.double()
+    pts = prior.points.double()
+    depth = torch.stack([(pts[k].reshape(-1, 3) @ E[k, :3, :3].T + E[k, :3, 3])[:, 2].reshape(h, w) for k in range(n)])
+    vis, agree = torch.zeros(n, n), torch.zeros(n, n)
+    for i in range(n):
+        samples = pts[i, ::stride, ::stride].reshape(-1, 3)
+        for k in range(n):
+            if k == i:
+                continue
+            a = b = 0
+            for X in samples:
+                c = E[k, :3, :3] @ X + E[k, :3, 3]
+                x, y = (K[k, 0, 0] * c[0] + K[k, 0, 2] * c[2]) / c[2], (K[k, 1, 1] * c[1] + K[k, 1, 2] * c[2]) / c[2]
+                if c[2] > 0 and -0.5 <= x <= w - 0.5 and -0.5 <= y <= h - 0.5:
+                    a += 1
+                    d = depth[k, min(max(round(float(y)), 0), h - 1), min(max(round(float(x)), 0), w - 1)]
+                    b += int(abs(c[2] - d) <= tol * abs(d))
+            vis[i, k], agree[i, k] = a / len(samples), b / len(samples)
+    return vis, agree
+
+
+def test_covisibility_matches_a_per_point_twin():
+    g = torch.Generator().manual_seed(0)
+    depth = 1.0 + 0.4 * torch.rand(4, 12, 16, generator=g)  # rough depth: some points disagree
+    prior = _plane_prior([0.0, 0.1, 0.25, 0.5], width=16, height=12, f=15.0, depth_noise=depth)
+    for stride in (1, 3):
+        fast = covisibility(prior, stride, depth_tol=0.15)
+        slow = _covisibility_slow(prior, stride, 0.15)
+        assert torch.allclose(fast[0], slow[0], atol=1e-6) and torch.allclose(fast[1], slow[1], atol=1e-6)
+    vis, agree = fast
+    assert (agree <= vis).all() and (agree < vis).any() and (vis.diagonal() == 0).all()
+
+
+def test_a_walk_keeps_neighbours_and_stays_connected():
+    xs = [0.1 * j for j in range(12)]  # 0.1 at f = 30, width 32: 3 px a step, neighbours overlap 90 %
+    prior = _plane_prior(xs)
+    sel = select_pairs(prior, 12, "auto", partners=2)
+    chosen = {tuple(p) for p in sel.pairs.tolist()}
+    assert not sel.all_pairs and len(chosen) < 12 * 11
+    assert all((k, i) in chosen for i, k in chosen)  # both directions
+    assert all((j, j + 1) in chosen for j in range(11))  # every neighbour pair
+    assert all(abs(i - k) <= 2 for i, k in chosen)
+    assert len(set(components(_adjacency(sel.pairs, 12)))) == 1 and sel.isolated == []
+    # few views: every overlapping pair, as before pair selection existed
+    few = select_pairs(prior.subset(list(range(3))), 3, "auto", partners=2)
+    assert few.all_pairs and len(few.pairs) == 6
+    assert len(select_pairs(prior, 12, "all").pairs) == len(
+        [(i, k) for i in range(12) for k in range(12) if i != k and 1 - abs(xs[i] - xs[k]) * 30 / 32 >= 0.05])  # min_overlap
+
+
+def test_two_groups_are_bridged_and_non_overlapping_views_are_isolated():
+    # two tight groups (1.5-3 px apart) with 15 px between 2 and 3 and one camera far away
+    xs = [0.0, 0.05, 0.1, 0.6, 0.65, 0.7, 50.0]
+    sel = select_pairs(_plane_prior(xs), 7, "auto", partners=2)
+    chosen = {tuple(p) for p in sel.pairs.tolist()}
+    assert len(sel.bridges) == 1 and (2, 3) in chosen and (3, 2) in chosen
+    assert sel.isolated == [6]
+    label = components(_adjacency(sel.pairs, 7))
+    assert len(set(label[:6])) == 1 and label[6] != label[0]
+
+
+def test_without_a_prior_every_pair_is_matched_and_the_stride_bounds_the_cost():
+    sel = select_pairs(None, 4)
+    assert len(sel.pairs) == 12 and sel.all_pairs
+    assert score_stride(8, 388, 518) == 1
+    for n in (16, 50, 100):
+        s = score_stride(n, 388, 518)
+        assert n * n * 388 * 518 / s**2 <= 64_000_000 < n * n * 388 * 518 / max(s - 1, 1) ** 2 or s == 1
+
+
+def _adjacency(pairs, n):
+    a = torch.zeros(n, n, dtype=torch.bool)
+    a[pairs[:, 0], pairs[:, 1]] = True
+    return a
