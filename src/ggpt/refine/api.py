@@ -7,8 +7,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from ggpt.geometry.align import apply_sim3
-from ggpt.refine.align import align_prior_to_sfm
+from ggpt.refine.align import align_prior_to_sfm, transform_maps
 from ggpt.refine.baseline import BaselineConfig, refine_baseline
 from ggpt.refine.ggpt_refiner import GGPTRefineConfig, refine_ggpt
 from ggpt.types import Prior, Reconstruction, SfMResult
@@ -37,7 +36,7 @@ def refine(prior: Prior, sfm: SfMResult, method: str = "baseline", checkpoint: s
         sim = align_prior_to_sfm(prior.points, sfm)
         n, h, w, _ = prior.points.shape
         colors = torch.full((n, h, w, 3), 0.5) if colors is None else colors
-        return Reconstruction(apply_sim3(sim, prior.points), prior.conf, sfm.cameras, colors, method="prior")
+        return Reconstruction(transform_maps(sim, prior.points), prior.conf, sfm.cameras, colors, method="prior")
     if method == "baseline":
         if config is not None and not isinstance(config, BaselineConfig):
             raise TypeError(f"refine: method 'baseline' takes a BaselineConfig, got {type(config).__name__}")

@@ -30,7 +30,7 @@ import torch
 from torch import Tensor
 
 from ggpt.geometry.align import apply_sim3
-from ggpt.refine.align import align_prior_to_sfm, robust_umeyama
+from ggpt.refine.align import align_prior_to_sfm, robust_umeyama, transform_maps
 from ggpt.refine.patches import scene_std
 from ggpt.refine.upsample import joint_bilateral_upsample
 from ggpt.types import Prior, Reconstruction, SfMResult
@@ -67,7 +67,7 @@ def refine_baseline(prior: Prior, sfm: SfMResult, config: BaselineConfig = Basel
     n, h, w, _ = prior.points.shape
     mask, g = sfm.guidance_mask, sfm.guidance
     sigma = config.sigma_frac * 3.0 * scene_std(sfm.points)
-    out = apply_sim3(align_prior_to_sfm(prior.points, sfm, config.trim_iters, config.trim_mad, sigma), prior.points)
+    out = transform_maps(align_prior_to_sfm(prior.points, sfm, config.trim_iters, config.trim_mad, sigma), prior.points)
     conf = torch.zeros(n, h, w)
     for i in range(n):
         m = mask[i]

@@ -19,20 +19,21 @@ cumulative counts); x_hat (P, 3) is in the same unit cubes, conf (P,) >= 1.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Iterable, Iterator
 
 import torch
 from torch import Tensor
 
 from ggpt.geometry.align import apply_sim3
-from ggpt.refine.align import align_prior_to_sfm, robust_umeyama
+from ggpt.refine.align import align_prior_to_sfm, robust_umeyama, transform_maps
 from ggpt.refine.patches import Chunk, ChunkInput, PatchConfig, chunk_half_width, chunk_input, denormalize, \
-    inference_chunks, normalize, scene_std, training_chunk
+    iter_inference_chunks, normalize, scene_std, training_chunk
 from ggpt.refine.upsample import joint_bilateral_upsample
 from ggpt.types import Prior, Reconstruction, SfMResult
 
 Net = Callable[[Tensor, Tensor, Tensor, Tensor, Tensor], tuple[Tensor, Tensor]]
 INPUTS = ("prior", "baseline")
+MERGE_BLOCK = 1 << 20  # dense points whose averaged prediction is written back at a time
 
 
 @dataclass
@@ -59,6 +60,33 @@ class GGPTRefineConfig:
             raise ValueError(f"GGPTRefineConfig.dense_stride must be >= 1, got {self.dense_stride}")
 
 
+class OverlapAverage:
+    """Running sums of the predictions of every dense point over the chunks that hold it.
+
+    Memory: 36 bytes per dense point (float64 sums of x_hat (P, 3) and of the confidence, int32
+    counts); chunks are added as their predictions arrive and need not be kept.
+    """
+
+    def __init__(self, num_points: int) -> None:
+        self.total = torch.zeros(num_points, 3, dtype=torch.float64)
+        self.csum = torch.zeros(num_points, dtype=torch.float64)
+        self.count = torch.zeros(num_points, dtype=torch.int32)
+
+    def add(self, chunks: list[Chunk], preds: list[Tensor], conf: list[Tensor] | None = None) -> None:
+        """Add ``preds[b]`` (Pd_b, 3) and ``conf[b]`` (Pd_b,) for ``chunks[b].dense_idx``."""
+        for b, (ch, p) in enumerate(zip(chunks, preds)):
+            self.total.index_add_(0, ch.dense_idx, p.double())
+            self.count.index_add_(0, ch.dense_idx, torch.ones_like(ch.dense_idx, dtype=torch.int32))
+            if conf is not None:
+                self.csum.index_add_(0, ch.dense_idx, conf[b].double())
+
+    def mean(self, lo: int = 0, hi: int | None = None) -> tuple[Tensor, Tensor, Tensor]:
+        """Points lo:hi: (k, 3) mean predictions (zero where count is 0), (k,) mean confidence, (k,) long counts."""
+        count = self.count[lo:hi]
+        den = count.clamp_min(1).double()
+        return (self.total[lo:hi] / den[:, None]).float(), (self.csum[lo:hi] / den).float(), count.long()
+
+
 def average_overlaps(num_points: int, chunks: list[Chunk], preds: list[Tensor],
                      conf: list[Tensor] | None = None) -> tuple[Tensor, Tensor, Tensor]:
     """Mean prediction per dense point over the chunks that hold it.
@@ -69,32 +97,29 @@ def average_overlaps(num_points: int, chunks: list[Chunk], preds: list[Tensor],
     Returns:
         (P, 3) mean predictions (zero where count is 0), (P,) mean confidence, (P,) long counts.
     """
-    total = torch.zeros(num_points, 3, dtype=torch.float64)
-    csum = torch.zeros(num_points, dtype=torch.float64)
-    count = torch.zeros(num_points, dtype=torch.long)
-    for b, (ch, p) in enumerate(zip(chunks, preds)):
-        total.index_add_(0, ch.dense_idx, p.double())
-        count.index_add_(0, ch.dense_idx, torch.ones_like(ch.dense_idx))
-        if conf is not None:
-            csum.index_add_(0, ch.dense_idx, conf[b].double())
-    den = count.clamp_min(1).double()
-    return (total / den[:, None]).float(), (csum / den).float(), count
+    acc = OverlapAverage(num_points)
+    acc.add(chunks, preds, conf)
+    return acc.mean()
 
 
-def batch_chunks(chunks: list[Chunk], max_points: int, max_chunks: int) -> list[list[Chunk]]:
-    """Greedy consecutive groups of chunks with at most ``max_points`` points (or one chunk) and ``max_chunks``."""
-    groups: list[list[Chunk]] = []
+def iter_batches(chunks: Iterable[Chunk], max_points: int, max_chunks: int) -> Iterator[list[Chunk]]:
+    """Greedy consecutive groups of chunks with at most ``max_points`` points (or one chunk) and
+    ``max_chunks``, made as the chunks arrive."""
     cur: list[Chunk] = []
     n = 0
     for ch in chunks:
         if cur and (n + ch.num_points > max_points or len(cur) >= max_chunks):
-            groups.append(cur)
+            yield cur
             cur, n = [], 0
         cur.append(ch)
         n += ch.num_points
     if cur:
-        groups.append(cur)
-    return groups
+        yield cur
+
+
+def batch_chunks(chunks: list[Chunk], max_points: int, max_chunks: int) -> list[list[Chunk]]:
+    """All of ``iter_batches`` as a list."""
+    return list(iter_batches(chunks, max_points, max_chunks))
 
 
 def run_chunks(net: Net, chunks: list[Chunk], dense: Tensor, links: Tensor, has_link: Tensor, guide: Tensor,
@@ -107,14 +132,24 @@ def run_chunks(net: Net, chunks: list[Chunk], dense: Tensor, links: Tensor, has_
     preds: list[Tensor] = []
     confs: list[Tensor] = []
     for group in batch_chunks(chunks, config.max_batch_points, config.max_batch_chunks):
-        inp = chunk_input(group, dense, links, has_link, guide)
-        x_hat, conf = _call(net, inp, config.device)
-        start = 0
-        for ch, end in zip(group, inp.offsets.tolist()):
-            nd = ch.dense_idx.numel()
-            preds.append(denormalize(x_hat[start:start + nd].cpu().float(), ch))
-            confs.append(conf[start:start + nd].cpu().float())
-            start = end
+        p, c = run_batch(net, group, dense, links, has_link, guide, config)
+        preds += p
+        confs += c
+    return preds, confs
+
+
+def run_batch(net: Net, group: list[Chunk], dense: Tensor, links: Tensor, has_link: Tensor, guide: Tensor,
+              config: GGPTRefineConfig = GGPTRefineConfig()) -> tuple[list[Tensor], list[Tensor]]:
+    """One network call on a group of chunks: per chunk, (Pd, 3) positions in X_s's frame and (Pd,) confidence."""
+    inp = chunk_input(group, dense, links, has_link, guide)
+    x_hat, conf = _call(net, inp, config.device)
+    preds, confs = [], []
+    start = 0
+    for ch, end in zip(group, inp.offsets.tolist()):
+        nd = ch.dense_idx.numel()
+        preds.append(denormalize(x_hat[start:start + nd].cpu().float(), ch))
+        confs.append(conf[start:start + nd].cpu().float())
+        start = end
     return preds, confs
 
 
@@ -148,31 +183,43 @@ def refine_ggpt(prior: Prior, sfm: SfMResult, net: Net, config: GGPTRefineConfig
         ``config.input == "baseline"``) was kept. An untrained network (zero last layer) returns its input.
     """
     n, h, w, _ = prior.points.shape
-    aligned = dense_input(prior, sfm, config.input) if dense is None else dense
+    own = dense is None
+    aligned = dense_input(prior, sfm, config.input) if own else dense
     if aligned.shape != prior.points.shape:
         raise ValueError(f"refine_ggpt: dense input {tuple(aligned.shape)} must match the prior "
                          f"{tuple(prior.points.shape)}")
-    proc = network_pixels(n, h, w, config.dense_stride).reshape(-1)
-    idx = proc.nonzero()[:, 0]
-    dense = aligned.reshape(-1, 3)[idx]
-    links = sfm.guidance.reshape(-1, 3)[idx]
-    has_link = sfm.guidance_mask.reshape(-1)[idx]
+    if config.dense_stride == 1:  # every pixel: views, no copies
+        idx = None
+        dense_pts, links = aligned.reshape(-1, 3), sfm.guidance.reshape(-1, 3)
+        has_link = sfm.guidance_mask.reshape(-1)
+    else:
+        idx = network_pixels(n, h, w, config.dense_stride).reshape(-1).nonzero()[:, 0]
+        dense_pts = aligned.reshape(-1, 3)[idx]
+        links = sfm.guidance.reshape(-1, 3)[idx]
+        has_link = sfm.guidance_mask.reshape(-1)[idx]
     gen = torch.Generator().manual_seed(config.seed)
     guide = sfm.points
     if config.max_guidance is not None and guide.shape[0] > config.max_guidance:
         guide = guide[torch.randperm(guide.shape[0], generator=gen)[:config.max_guidance]]
-    chunks, _ = inference_chunks(dense, guide, config.patches, gen)
-    preds, confs = run_chunks(net, chunks, dense, links, has_link, guide, config)
-    mean, conf, count = average_overlaps(dense.shape[0], chunks, preds, confs)
-    reached = count > 0
-    out = aligned.reshape(-1, 3).clone()
+    acc = OverlapAverage(dense_pts.shape[0])
+    for group in iter_batches(iter_inference_chunks(dense_pts, guide, config.patches, gen), config.max_batch_points,
+                              config.max_batch_chunks):
+        acc.add(group, *run_batch(net, group, dense_pts, links, has_link, guide, config))
+    # the input itself becomes the output when this call made it and nothing else reads it afterwards
+    out = aligned.reshape(-1, 3) if own and idx is None else aligned.reshape(-1, 3).clone()
     out_conf = torch.zeros(n * h * w)
-    out[idx[reached]] = mean[reached]
-    out_conf[idx[reached]] = conf[reached]
+    for lo in range(0, dense_pts.shape[0], MERGE_BLOCK):
+        mean, conf, count = acc.mean(lo, lo + MERGE_BLOCK)
+        reached = count > 0
+        where = lo + reached.nonzero()[:, 0] if idx is None else idx[lo:lo + MERGE_BLOCK][reached]
+        out[where] = mean[reached]
+        out_conf[where] = conf[reached]
+    del acc
     out, out_conf = out.reshape(n, h, w, 3), out_conf.reshape(n, h, w)
     if config.dense_stride > 1:
         sigma = config.upsample_sigma_frac * 3.0 * scene_std(sfm.points)
-        out, out_conf = _fill_off_grid(aligned, out, out_conf, proc.reshape(n, h, w), config.dense_stride, sigma)
+        proc = network_pixels(n, h, w, config.dense_stride)
+        out, out_conf = _fill_off_grid(aligned, out, out_conf, proc, config.dense_stride, sigma)
     colors = torch.full((n, h, w, 3), 0.5) if colors is None else colors
     return Reconstruction(out, out_conf, sfm.cameras, colors, method="ggpt")
 
@@ -184,7 +231,7 @@ def dense_input(prior: Prior, sfm: SfMResult, mode: str = "prior") -> Tensor:
     baseline's refinement of the prior under X_s (``refine.baseline``).
     """
     if mode == "prior":
-        return apply_sim3(align_prior_to_sfm(prior.points, sfm), prior.points)
+        return transform_maps(align_prior_to_sfm(prior.points, sfm), prior.points)
     if mode == "baseline":
         from ggpt.refine.baseline import BaselineConfig, refine_baseline
 

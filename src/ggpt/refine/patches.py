@@ -16,6 +16,7 @@ point in its cube, covered or not).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Iterator
 
 import torch
 from torch import Tensor
@@ -62,12 +63,21 @@ class Chunk:
         return int(self.dense_idx.numel() + self.guide_idx.numel())
 
 
-def scene_std(points: Tensor) -> float:
-    """RMS distance to the centroid, sqrt(mean ||x - mean||^2), of (M, 3) points."""
+def scene_std(points: Tensor, block: int = 1 << 20) -> float:
+    """RMS distance to the centroid, sqrt(mean ||x - mean||^2), of (M, 3) points.
+
+    Accumulated in float64 over blocks of ``block`` points (two passes), so it holds 72 bytes per
+    point of one block, not of all M; one block (M <= block) is the plain formula.
+    """
     if points.ndim != 2 or points.shape[-1] != 3 or points.shape[0] == 0:
         raise ValueError(f"scene_std: expected (M, 3) points with M > 0, got {tuple(points.shape)}")
-    p = points.double()
-    return float((p - p.mean(0)).pow(2).sum(-1).mean().sqrt())
+    m = points.shape[0]
+    if m <= block:
+        p = points.double()
+        return float((p - p.mean(0)).pow(2).sum(-1).mean().sqrt())
+    mean = sum(points[a:a + block].double().sum(0) for a in range(0, m, block)) / m
+    ss = sum(float((points[a:a + block].double() - mean).pow(2).sum()) for a in range(0, m, block))
+    return (ss / m) ** 0.5
 
 
 def chunk_half_width(guide: Tensor, config: PatchConfig = PatchConfig()) -> float:
@@ -133,11 +143,7 @@ def training_chunk(dense: Tensor, guide: Tensor, config: PatchConfig = PatchConf
 
 def inference_chunks(dense: Tensor, guide: Tensor, config: PatchConfig = PatchConfig(),
                      generator: torch.Generator | None = None) -> tuple[list[Chunk], Tensor]:
-    """Chunks that together cover every X_s point.
-
-    Anchors are drawn at random among the X_s points not yet visited. A chunk takes every point
-    in its cube. If an anchor's cube has too few guidance points, its chunk is skipped and the
-    guidance points in that (unshrunk) cube are marked visited, so the loop always ends.
+    """Chunks that together cover every X_s point (all of ``iter_inference_chunks``, held at once).
 
     Args:
         dense: (P, 3) dense points X_d (aligned to X_s's frame).
@@ -145,27 +151,50 @@ def inference_chunks(dense: Tensor, guide: Tensor, config: PatchConfig = PatchCo
     Returns:
         the chunks, and (M,) bool: guidance points inside at least one returned chunk.
     """
+    covered = torch.zeros(guide.shape[0] if guide.ndim == 2 else 0, dtype=torch.bool)
+    chunks = list(iter_inference_chunks(dense, guide, config, generator, covered))
+    return chunks, covered
+
+
+def iter_inference_chunks(dense: Tensor, guide: Tensor, config: PatchConfig = PatchConfig(),
+                          generator: torch.Generator | None = None,
+                          covered: Tensor | None = None) -> Iterator[Chunk]:
+    """Chunks that together cover every X_s point, made one at a time as they are consumed.
+
+    Anchors are drawn at random among the X_s points not yet visited. A chunk takes every point
+    in its cube. If an anchor's cube has too few guidance points, its chunk is skipped and the
+    guidance points in that (unshrunk) cube are marked visited, so the loop always ends. The
+    generator is used only here, so consuming the chunks lazily draws the same anchors.
+
+    Memory: besides the inputs, the points sorted along x (12 bytes per dense and per guidance
+    point), the (M,) visited flags, and the chunk being made (8 bytes per point inside it); a
+    consumer that drops each chunk after use never holds more than its batch.
+
+    Args:
+        dense: (P, 3) dense points X_d (aligned to X_s's frame).
+        guide: (M, 3) guidance points X_s.
+        covered: optional (M,) bool filled in place: guidance points inside some yielded chunk.
+    """
     _check_inputs(dense, guide)
     m = guide.shape[0]
-    covered = torch.zeros(m, dtype=torch.bool)
     if m < config.min_guidance:
-        return [], covered
+        return
     r = chunk_half_width(guide, config)
     sd, sg = SortedPoints(dense), SortedPoints(guide)
     visited = torch.zeros(m, dtype=torch.bool)
-    chunks: list[Chunk] = []
     while not bool(visited.all()):
         todo = (~visited).nonzero()[:, 0]
         anchor = int(todo[torch.randint(todo.numel(), (1,), generator=generator)])
+        del todo
         chunk = crop_chunk(sd, sg, anchor, r, config)
         if chunk is None:
             visited[sg.in_cube(guide[anchor], r)] = True
             visited[anchor] = True
             continue
-        chunks.append(chunk)
-        covered[chunk.guide_idx] = True
+        if covered is not None:
+            covered[chunk.guide_idx] = True
         visited[chunk.guide_idx] = True
-    return chunks, covered
+        yield chunk
 
 
 def normalize(x: Tensor, chunk: Chunk) -> Tensor:
