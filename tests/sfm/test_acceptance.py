@@ -214,3 +214,14 @@ def test_a_large_turn_is_accepted_only_when_independent_sparse_matches_confirm_i
     assert len(calls) == 2
     assert accept_ba(heldout, perturb_cameras(truth, rot_deg=1.0, trans=0.05), truth, views, evidence=lazy)[0]
     assert len(calls) == 2  # inside the trust region the evidence is never computed
+
+
+def test_cover_views_names_the_camera_all_turned_pairs_share():
+    from ggpt.sfm.acceptance import cover_views
+
+    assert cover_views([(0, 3), (1, 3), (2, 3), (3, 4)]) == [3]
+    assert cover_views([(0, 1), (2, 3)]) == [0, 2]
+    assert cover_views([]) == []
+    pairs = [(0, 1), (1, 2), (2, 3), (0, 4)]
+    cover = cover_views(pairs)
+    assert all(a in cover or b in cover for a, b in pairs) and len(cover) <= 3

@@ -92,3 +92,37 @@ def test_without_ba_the_prior_cameras_are_used():
     prior = room.prior(perturb_cameras(room.cameras))
     res = run_sfm(room.views, prior, room.matches, SfMConfig(run_ba=False))
     assert res.cameras is prior.cameras and not res.ba_converged
+
+
+def test_views_that_fail_the_acceptance_test_are_held_back_and_ba_runs_again(monkeypatch):
+    """At scale a blamed view keeps its prior pose and the others are adjusted again (SfMConfig.ba_retries)."""
+    import ggpt.sfm.pipeline as sp
+
+    room = box_room(5, 64, 48, noise_px=0.2)
+    prior_cams = perturb_cameras(room.cameras, 1.0, 0.05)
+    calls = []
+    real_ba, real_accept = sp.bundle_adjust, sp.accept_ba
+
+    def spy_ba(*args, held=(), **kwargs):
+        calls.append(sorted(held))
+        return real_ba(*args, held=held, **kwargs)
+
+    def blame_view_2_first(*args, **kwargs):
+        ok, why, info = real_accept(*args, **kwargs)
+        if len(calls) == 1:
+            return False, "view 2: held-out error 0.5 px -> 3 px", {**info, "blamed_views": [2]}
+        return ok, why, info
+
+    monkeypatch.setattr(sp, "bundle_adjust", spy_ba)
+    monkeypatch.setattr(sp, "accept_ba", blame_view_2_first)
+    res = run_sfm(room.views, room.prior(prior_cams, point_noise=0.05), room.matches,
+                  SfMConfig(retry_min_views=4, max_held_back=0.5))
+    assert calls == [[], [2]]
+    assert res.ba_converged and res.ba_report["ba_held_back_views"] == [2]
+    assert "kept the prior's poses" in res.ba_report["ba_reason"]
+    assert torch.allclose(res.cameras.extrinsics[2], prior_cams.extrinsics[2])  # held at its prior pose
+    assert not torch.allclose(res.cameras.extrinsics[1], prior_cams.extrinsics[1])
+    # below retry_min_views nothing is retried: the prior's cameras are kept
+    calls.clear()
+    res = run_sfm(room.views, room.prior(prior_cams, point_noise=0.05), room.matches, SfMConfig())
+    assert calls == [[]] and not res.ba_converged and res.ba_report["ba_held_back_views"] == []

@@ -185,6 +185,24 @@ def confirm_move(evidence: SparseEvidence, prior: Cameras, adjusted: Cameras,
     return True, f"{len(moved)} turned pair(s) confirmed by sparse matches", info
 
 
+def cover_views(pairs: list[tuple[int, int]]) -> list[int]:
+    """Few views that together touch every pair: greedily the view in most of the pairs left.
+
+    One misplaced camera turns every relative rotation it takes part in; this names that camera
+    rather than all of its partners.
+    """
+    left, out = list(pairs), []
+    while left:
+        counts: dict[int, int] = {}
+        for a, b in left:
+            counts[a] = counts.get(a, 0) + 1
+            counts[b] = counts.get(b, 0) + 1
+        v = max(sorted(counts), key=lambda x: counts[x])
+        out.append(v)
+        left = [p for p in left if v not in p]
+    return sorted(out)
+
+
 def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int],
               config: AcceptanceConfig = AcceptanceConfig(),
               evidence: Callable[[], SparseEvidence] | None = None) -> tuple[bool, str, dict[str, float]]:
@@ -196,7 +214,8 @@ def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int
     Returns:
         accepted, a one-line reason, and the numbers behind it (``heldout_prior_px``,
         ``heldout_ba_px``, ``heldout_tracks``, ``worst_view``, ``worst_view_prior_px``, ``worst_view_ba_px``,
-        ``ba_move_confirmed``).
+        ``ba_move_confirmed``); when particular views failed (a view's error grew, or the views of
+        the pairs that turned too far), ``blamed_views`` lists them.
     """
     rot, _ = relative_pose_errors(adjusted.extrinsics[views], prior.extrinsics[views])
     move = float(rot.max()) if len(rot) else 0.0
@@ -206,6 +225,9 @@ def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int
         beyond = (f"BA turned a relative rotation by {move:.3g} deg (more than "
                   f"{config.max_rotation_change_deg:g} deg from the prior)")
         if evidence is None or move > config.confirmed_rotation_change_deg:
+            iu, ju = torch.triu_indices(len(views), len(views), offset=1)
+            info["blamed_views"] = cover_views([(views[int(a)], views[int(b)]) for a, b, r in zip(iu, ju, rot)
+                                                if float(r) > config.max_rotation_change_deg])
             return False, beyond, info
         iu, ju = torch.triu_indices(len(views), len(views), offset=1)
         moved = [(views[int(a)], views[int(b)]) for a, b, r in zip(iu, ju, rot)
@@ -213,6 +235,7 @@ def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int
         ok, why, more = confirm_move(evidence(), prior, adjusted, moved, config)
         info.update(more, ba_move_confirmed=float(ok))
         if not ok:
+            info["blamed_views"] = cover_views(moved)
             return False, f"{beyond}, not confirmed: {why}", info
     if focal > config.max_focal_change:
         return False, f"BA changed a focal length by {focal:.1%} (more than {config.max_focal_change:.0%})", info
@@ -232,6 +255,7 @@ def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int
     info.update(worst_view=float(v), worst_view_prior_px=float(before.per_view[v]),
                 worst_view_ba_px=float(after.per_view[v]))
     if float(worse[v]) > 0:
+        info["blamed_views"] = torch.nonzero(worse > 0, as_tuple=True)[0].tolist()
         return False, (f"view {v}: held-out error {float(before.per_view[v]):.3g} px -> "
                        f"{float(after.per_view[v]):.3g} px"), info
     confirmed = f" ({move:.3g} deg turn confirmed by sparse matches)" if info.get("ba_move_confirmed") else ""

@@ -37,6 +37,12 @@ class SfMConfig:
     heldout_per_view: int = 256  # trusted non-anchor pixels per view held out of BA to judge it by
     min_view_observations: int = 50  # a view with fewer multi-view BA observations keeps its prior pose ...
     min_view_cells: int = 4  # ... or with observations in fewer cells of a 4 x 4 grid
+    # at scale one misplaced view should not cost the others BA: when the acceptance test blames
+    # particular views, BA runs again with those held at the prior's poses (at most ``ba_retries``
+    # times, at most ``max_held_back`` of the views, only with >= ``retry_min_views`` views)
+    ba_retries: int = 2
+    retry_min_views: int = 12
+    max_held_back: float = 0.25
 
 
 def excluded_views(matches: Matches, m_dlt: Tensor, min_matches: int = 1) -> list[int]:
@@ -148,10 +154,32 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
     report.update(ba_iterations=ba.iterations, ba_refine_focal=bool(ba.info.get("refine_focal", False)))
     if not ba.converged:
         return prior.cameras, {**report, "ba_decision": "failed", "ba_reason": ba.message}
+    cache: list = []
+
+    def evidence():
+        if not cache:
+            cache.append(sparse_evidence(views.gray(), included, _unordered(matches, included)))
+        return cache[0]
+
     accepted, reason, numbers = accept_ba(heldout, prior.cameras, ba.cameras, included, config.acceptance,
-                                          evidence=lambda: sparse_evidence(views.gray(), included,
-                                                                           _unordered(matches, included)))
+                                          evidence=evidence)
+    held_back: list[int] = []
+    for _ in range(config.ba_retries if len(included) >= config.retry_min_views else 0):
+        blamed = [v for v in numbers.get("blamed_views", []) if v not in weak and v not in held_back]
+        if accepted or not blamed or len(held_back) + len(blamed) > config.max_held_back * len(included):
+            break
+        held_back += blamed
+        log.info("BA rejected (%s); adjusting again with views %s held at the prior's poses", reason, blamed)
+        retry = bundle_adjust(prior.cameras, init, tracks, included, config.ba, held=sorted(weak + held_back))
+        if not retry.converged:
+            break
+        ba = retry
+        accepted, reason, numbers = accept_ba(heldout, prior.cameras, ba.cameras, included, config.acceptance,
+                                              evidence=evidence)
+    report["ba_held_back_views"] = held_back
     report.update(numbers)
+    if accepted and held_back:
+        reason += f"; views {held_back} kept the prior's poses"
     if not accepted:
         log.warning("bundle adjustment rejected (%s); keeping the prior's cameras", reason)
         return prior.cameras, {**report, "ba_decision": "rejected", "ba_reason": reason}
