@@ -82,6 +82,7 @@ def ground(views: Views, prior: Prior, match: MatchConfig | None = None, sfm: Sf
     timings = {"time_matching_s": 0.0, "time_sfm_s": 0.0}
     for r in range(config.max_rounds):
         t0 = time.perf_counter()
+        latest = matches = None  # a round's matches are not needed once the next one starts: free them first
         matches = match_views(views, start, match)
         t1 = time.perf_counter()
         res = run_sfm(views, start, matches, sfm)
