@@ -99,7 +99,7 @@ def _consistency_weighting(m: Matches, weighted, config: MatchConfig) -> Matches
         support = None
     else:
         support = transitive_support(m, config.support_px, config.support_views)
-    certainty = m.certainty.clone()
+    certainty = m.certainty  # in place: the stage owns these maps
     for p in range(len(m.pairs)):
         if support is None:
             sigma = torch.full_like(m.cycle_error[p], config.cycle_sigma_pair_px)
