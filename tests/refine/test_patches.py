@@ -95,3 +95,35 @@ def test_chunk_input_layout():
     delta = inp.link[:nd] - inp.coords[:nd]
     assert torch.allclose(delta[has[a.dense_idx]], torch.full((int(has[a.dense_idx].sum()), 3), 0.01 / (2 * a.half_width)),
                           atol=1e-5)
+
+
+def test_crop_chunk_shrinking_within_the_last_cube_is_the_recomputed_crop():
+    """Each shrink step filters the previous cube; the slow twin recomputes every cube from all points."""
+    from ggpt.refine.patches import SortedPoints, crop_chunk
+
+    g = torch.Generator().manual_seed(5)
+    dense = torch.randn(6000, 3, generator=g)
+    guide = torch.randn(1500, 3, generator=g)
+    cfg = PatchConfig(max_points=400, min_guidance=10)
+    sd, sg = SortedPoints(dense), SortedPoints(guide)
+    shrunk = 0
+    for anchor in range(0, 1500, 50):
+        chunk = crop_chunk(sd, sg, anchor, 1.0, cfg)
+        r, c = 1.0, guide[anchor]
+        while True:  # the old loop, cubes recomputed from scratch
+            gi = in_cube(guide, c, r).nonzero()[:, 0]
+            if gi.numel() < cfg.min_guidance:
+                expect = None
+                break
+            di = in_cube(dense, c, r).nonzero()[:, 0]
+            if di.numel() + gi.numel() <= cfg.max_points:
+                expect = (r, di, gi)
+                break
+            r *= cfg.shrink
+        if expect is None:
+            assert chunk is None
+            continue
+        shrunk += expect[0] < 1.0
+        assert chunk.half_width == expect[0]
+        assert torch.equal(chunk.dense_idx, expect[1]) and torch.equal(chunk.guide_idx, expect[2])
+    assert shrunk > 10

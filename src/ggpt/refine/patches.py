@@ -106,20 +106,33 @@ class SortedPoints:
         keep = in_cube(self.points[cand], c, half_width)
         return torch.sort(cand[keep]).values
 
+    def shrink(self, idx: Tensor, center: Tensor, half_width: float) -> Tensor:
+        """``in_cube(center, half_width)`` for a smaller cube, looking only at ``idx`` (the sorted
+        indices inside a larger cube around the same centre): the same slab and cube tests."""
+        c = center.to(self.points)
+        x = self.points[idx, 0]
+        keep = (x >= c[0] - half_width) & (x <= c[0] + half_width) & in_cube(self.points[idx], c, half_width)
+        return idx[keep]
+
 
 def crop_chunk(dense: SortedPoints, guide: SortedPoints, anchor: int, half_width: float,
                config: PatchConfig = PatchConfig()) -> Chunk | None:
-    """The chunk around guidance point ``anchor``, shrunk until it fits; None if too few guidance points."""
+    """The chunk around guidance point ``anchor``, shrunk until it fits; None if too few guidance points.
+
+    Each shrink step tests only the points of the previous cube (the cubes are nested), not the slab.
+    """
     center = guide.points[anchor]
     r = half_width
+    gi = guide.in_cube(center, r)
+    di = None
     while True:
-        gi = guide.in_cube(center, r)
         if gi.numel() < config.min_guidance:
             return None
-        di = dense.in_cube(center, r)
+        di = dense.in_cube(center, r) if di is None else dense.shrink(di, center, r)
         if di.numel() + gi.numel() <= config.max_points:
             return Chunk(center.clone(), float(r), di, gi, anchor)
         r *= config.shrink
+        gi = guide.shrink(gi, center, r)
 
 
 def training_chunk(dense: Tensor, guide: Tensor, config: PatchConfig = PatchConfig(),
