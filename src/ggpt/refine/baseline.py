@@ -19,6 +19,14 @@ Three steps, each vectorised over pixels (Python loops only over views and a few
 
 σ and the outlier floors scale with the scene radius R = 3 std(X_s) (see ``patches.scene_std``), so
 the refiner does not depend on the prior's unit.
+
+Memory, beyond the inputs, for N views of H x W with L linked pixels: the output, 16 N H W bytes
+(points and ``conf``; 12 more for mid-grey colours when none are given), 8 L for the alignment's
+random draw (``align.sample_linked``), and one view at a time: its linked pixels, the KD-tree of at
+most ``max_field_links`` links and the field on the coarse grid, about 250 H W bytes (50 MB at
+518 x 388). At 100 views of 518 x 388 with half the pixels linked: 0.32 + 0.08 + 0.05 GB. (Before
+the streaming rewrite the alignment copied the linked pixels, 32 L, and the similarity made 24 N H W
+of temporaries.)
 """
 
 from __future__ import annotations

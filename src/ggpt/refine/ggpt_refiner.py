@@ -11,6 +11,16 @@ neighbours (bilinear in the image times a 3D proximity weight, so it does not cr
 ``max_guidance`` sends a random subset of X_s. ``ggpt bench refine`` runs with s = 6 and 30k (about 130k network
 points for 8 views of 518x388, 16 s with the tiny model on this 2-core machine).
 
+Memory, beyond the inputs, for N views of H x W, P = N H W / s^2 network pixels and M' guidance
+points: the output, 16 N H W bytes (points, written into the aligned prior at s = 1, and ``conf``),
+12 (P + M') for the points sorted along x (``patches.SortedPoints``), 36 P for the running overlap
+averages (``OverlapAverage``), at s > 1 33 P for the network pixels' inputs and 12 N H W for the
+output copy, and one batch of chunks at a time (at most ``max_batch_points`` points: their indices,
+the network input and the network's activations). At s = 1, 100 views of 518 x 388: 1.3 GB plus a
+batch. The chunks are made lazily (``patches.iter_inference_chunks``) and averaged as their
+predictions arrive, so no list of every chunk's indices and predictions (24 bytes per point and
+chunk that holds it) is kept.
+
 The network is any callable ``net(coords, is_guidance, link, has_link, offsets) -> (x_hat, conf)``
 on the concatenated points of B chunks (coords (P, 3) in each chunk's unit cube, offsets (B,)
 cumulative counts); x_hat (P, 3) is in the same unit cubes, conf (P,) >= 1.
