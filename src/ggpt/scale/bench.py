@@ -282,7 +282,7 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         from ggpt.scale.plot import plot_scaling
 
-        plot_scaling(rows, args.plot)
+        plot_scaling(rows, args.plot, f"ggpt bench scale --data {args.data} (width {args.width}, refine {args.refine})")
     print(markdown_table(rows, TABLE_COLUMNS))
     summary_rows = [{"family": k, **{kk: vv for kk, vv in v.items() if kk != "seconds_per_view"},
                      "seconds_per_view": ", ".join(f"{n}: {s:.2f}" for n, s in v["seconds_per_view"].items())}

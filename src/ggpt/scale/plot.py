@@ -18,7 +18,7 @@ TIME_BAR_S = 600.0  # 10 minutes for 50 views (issue 12)
 MEM_BARS_GB = (16.0, 24.0)  # 50 views / 100 views (issue 12)
 
 
-def plot_scaling(rows: list[dict], path: str | Path) -> Path:
+def plot_scaling(rows: list[dict], path: str | Path, title: str | None = None) -> Path:
     """One row of two panels per family: seconds per stage (log-log) and peak memory (GB) against views.
 
     Rows with pair selection are solid, exhaustive (``all_pairs``) rows dashed; failed runs and n/a
@@ -65,6 +65,8 @@ def plot_scaling(rows: list[dict], path: str | Path) -> Path:
                 ax.minorticks_off()
             ax.grid(True, alpha=0.3)
             ax.legend(fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
