@@ -38,21 +38,23 @@ def plot_scaling(rows: list[dict], path: str | Path, title: str | None = None) -
                         key=lambda r: r["views"])
             if not rs:
                 continue
-            tag = " (all pairs)" if exhaustive else ""
+            if exhaustive:  # one legend entry for every dashed line
+                for ax in (ax_t, ax_m):
+                    ax.plot([], [], "k--", label="all pairs (dashed)")
             for c, (label, get) in enumerate(STAGE_LINES):
                 pts = [(r["views"], get(r)) for r in rs if get(r) is not None and get(r) > 0]
                 if pts:
-                    ax_t.plot(*zip(*pts), style, marker="o", color=colors[c % len(colors)], label=label + tag,
+                    ax_t.plot(*zip(*pts), style, marker="o", color=colors[c % len(colors)], label=None if exhaustive else label,
                               linewidth=2.5 if label == "total" else 1.5)
             pts = [(r["views"], r["peak_mem_gb"]) for r in rs if r.get("peak_mem_gb") is not None]
             if pts:
-                ax_m.plot(*zip(*pts), style, marker="o", color="k", label="whole run" + tag, linewidth=2)
+                ax_m.plot(*zip(*pts), style, marker="o", color="k", label=None if exhaustive else "whole run", linewidth=2)
             for c, stage in enumerate(("prior", "grounding", "refine", "outputs")):
                 key = f"peak_mem_{stage}_gb"
                 pts = [(r["views"], r[key]) for r in rs if r.get(key) is not None]
                 if pts:
                     ax_m.plot(*zip(*pts), style, marker=".", color=colors[(c + 1) % len(colors)], alpha=0.7,
-                              label=f"{stage}{tag}", linewidth=1)
+                              label=None if exhaustive else f"during {stage}", linewidth=1)
         ax_t.axhline(TIME_BAR_S, color="r", linestyle=":", label="10 min")
         for gb, ls in zip(MEM_BARS_GB, (":", "-.")):
             ax_m.axhline(gb, color="r", linestyle=ls, label=f"{gb:g} GB")
@@ -64,7 +66,7 @@ def plot_scaling(rows: list[dict], path: str | Path, title: str | None = None) -
                 ax.set_xticks(views, [str(v) for v in views])
                 ax.minorticks_off()
             ax.grid(True, alpha=0.3)
-            ax.legend(fontsize=7)
+            ax.legend(fontsize=7, loc="upper left")
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
