@@ -7,7 +7,9 @@ each profile is scored against the ground truth (robust Sim3, ``ggpt.eval``) int
 (``calibration_<families>.json`` for the ring and realistic families, which have splits of their own).
 
 Splits: ``bench`` (indoor, outdoor, object), ``ring`` and ``realistic`` draw from the evaluation seed
-stream; ``dev`` draws the same kinds of worlds of any family from a disjoint stream, to tune on.
+stream; ``dev`` draws the same kinds of worlds of any family from a disjoint stream, to tune on; ``long``
+(built only when asked) draws walk-through sequences of a suite of rooms and a winding lane from a third
+stream, one job per sequence writing its longest length and its prefixes (``ggpt.synth.long``).
 
 Training: ``DIR/<seq id>/`` indoor sequences of 4 to 16 views; sharded and resumable.
 """
@@ -17,7 +19,7 @@ from __future__ import annotations
 import json
 import logging
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +35,8 @@ BENCH_FAMILIES = ("indoor", "outdoor", "object")
 EXTRA_FAMILIES = ("ring", "realistic")  # evaluation splits of their own, without hololens windows
 METRICS = ("auc5", "auc10", "pose_auc5")
 STREAMS = ("bench", "dev")  # seed streams: the evaluation splits, and a disjoint one to tune on
-SPLITS = STREAMS + EXTRA_FAMILIES
+LONG = "long"  # the walk-through split (its own seed stream)
+SPLITS = STREAMS + EXTRA_FAMILIES + (LONG,)
 
 
 @dataclass(frozen=True)
@@ -47,7 +50,8 @@ class Job:
     source: str = ""
     start: int = 0
     stride: int = 1
-    split: str = "bench"  # seed stream: "bench" (the evaluation splits) or "dev" (for tuning, disjoint seeds)
+    split: str = "bench"  # seed stream: "bench" (the evaluation splits), "dev" (for tuning) or "long"
+    prefixes: tuple[int, ...] = ()  # long split: the view counts written (the last is num_views)
 
     @property
     def world(self) -> str:
@@ -70,6 +74,53 @@ def _score(scene_gt, priors: dict) -> dict:
         m = evaluate_prior(prior, scene_gt)
         out[name] = {k: (None if m.get(k) is None else float(m[k])) for k in METRICS}
     return out
+
+
+def run_any(job: Job) -> list[tuple[Job, dict]]:
+    """``run_long_job`` for a long-split job, else ``run_job``; (job, scores) per scene folder written."""
+    return run_long_job(job) if job.prefixes else [run_job(job)]
+
+
+def long_roots(job: Job) -> dict[int, Path]:
+    """{N: scene folder} of a long-split job: ``<out>/<family>-<N>/<id>`` beside its own folder."""
+    root = Path(job.out)
+    return {n: root.parents[1] / f"{job.family}-{n}" / root.name for n in job.prefixes}
+
+
+def run_long_job(job: Job) -> list[tuple[Job, dict]]:
+    """Render one walk-through at its longest length and write it and every prefix (reused when finished).
+
+    Each prefix folder holds the first N views and the slice of every prior; its ``done.json`` says which
+    sequence it is a prefix of and the walk's overlap summary, ``covisibility.npy`` the (N, N) probe
+    overlap. The top-down picture of the walk goes to ``<out>/../../walk_<family>_<id>.png``.
+    """
+    from ggpt.synth.long import prefix, render_long
+    from ggpt.synth.walk import overlap_stats
+    from ggpt.synth.walk_plot import plot_walk
+
+    roots = long_roots(job)
+    version = profiles_version()
+    done = [json.loads((r / DONE).read_text()) if (r / DONE).exists() else {} for r in roots.values()]
+    if all(d.get("profiles_version") == version and "scores" in d for d in done):
+        return [(replace(job, num_views=n, out=str(r), prefixes=()), d["scores"])
+                for (n, r), d in zip(roots.items(), done)]
+    seed = job_seed(job)
+    long = render_long(job.family, job.num_views, seed)
+    full = Path(job.out)
+    results = []
+    for n, root in roots.items():
+        seq = prefix(long.sequence, n)
+        scores = _score(seq.scene.gt, seq.priors)
+        meta = {"split": LONG, "prefix_of": f"{full.parent.name}/{full.name}", "views": n,
+                "walk": overlap_stats(long.walk.overlap[:n, :n]), "walk_length_m": float(long.walk.arc[n - 1]),
+                "world": long.world.meta["layout"], "scores": scores, "profiles_version": version}
+        write_sequence(seq, root, meta=meta)
+        np.save(root / "covisibility.npy", long.walk.overlap[:n, :n].astype(np.float32))
+        results.append((replace(job, num_views=n, out=str(root), prefixes=()), scores))
+    plot_walk(long.world, long.walk, full.parents[1] / f"walk_{job.family}_{full.name}.png",
+              f"{job.family} walk-through {full.name}: {job.num_views} views, {long.walk.arc[-1]:.0f} m",
+              marks=job.prefixes)
+    return results
 
 
 def run_job(job: Job) -> tuple[Job, dict]:
@@ -127,9 +178,17 @@ def _rescore(root: Path, info: dict, version: int) -> dict:
 
 
 def split_families(split: str, families: tuple[str, ...] | None = None) -> tuple[str, ...]:
-    """The families of a split: ``ring`` and ``realistic`` are their own; ``bench`` and ``dev`` take any."""
+    """The families of a split: ``ring`` and ``realistic`` are their own; ``long`` takes indoor and outdoor;
+    ``bench`` and ``dev`` take any."""
     if split not in SPLITS:
         raise ValueError(f"benchmark split {split!r} is not one of {SPLITS}")
+    if split == LONG:
+        from ggpt.synth.long import LONG_FAMILIES
+
+        families = LONG_FAMILIES if families is None else tuple(families)
+        if not set(families) <= set(LONG_FAMILIES):
+            raise ValueError(f"benchmark split 'long' has the families {LONG_FAMILIES}, not {families}")
+        return families
     if split in EXTRA_FAMILIES:
         if families is not None and tuple(families) != (split,):
             raise ValueError(f"benchmark split {split!r} has the {split} family only, not {tuple(families)}")
@@ -151,9 +210,14 @@ def benchmark_jobs(out: Path, sequences: int, hololens: Path | None, families=No
     """The jobs of a benchmark folder; ``split="dev"`` draws other seeds (a tuning set, never evaluated on).
 
     ``families`` defaults to the split's (``split_families``); the ring and realistic splits draw from the
-    evaluation seed stream and have no hololens windows.
+    evaluation seed stream and have no hololens windows. ``split="long"``: one job per family and sequence,
+    rendering ``max(view_counts)`` views and writing every count as a prefix (no hololens windows).
     """
     families = split_families(split, families)
+    if split == LONG:
+        n, counts = max(view_counts), tuple(sorted(set(view_counts)))
+        return [Job(f, n, i, str(out / f"{f}-{n}" / f"{i:04d}"), split=LONG, prefixes=counts)
+                for f in families for i in range(sequences)]
     stream = "dev" if split == "dev" else "bench"
     jobs = [Job(f, n, i, str(out / f"{f}-{n}" / f"{i:04d}"), split=stream) for n in sorted(view_counts, reverse=True)
             for f in families for i in range(sequences)]
@@ -174,14 +238,14 @@ def run_jobs(jobs: list[Job], workers: int, desc: str) -> list[tuple[Job, dict]]
     if workers <= 1:
         _init_worker()
         for job in tqdm(jobs, desc=desc):
-            results.append(run_job(job))
+            results.extend(run_any(job))
         return results
     import multiprocessing as mp
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     with mp.get_context("spawn").Pool(workers, initializer=_init_worker) as pool:
-        for r in tqdm(pool.imap_unordered(run_job, jobs), total=len(jobs), desc=desc):
-            results.append(r)
+        for r in tqdm(pool.imap_unordered(run_any, jobs), total=len(jobs), desc=desc):
+            results.extend(r)
         pool.close()  # let the workers exit on their own (terminate() makes pycolmap print stack traces)
         pool.join()
     return results
@@ -202,6 +266,14 @@ def calibration(results: list[tuple[Job, dict]]) -> dict:
                    else None for k in METRICS}
             out[split][prof] = {**agg, "sequences": len(rows)}
     return out
+
+
+def merge_calibration(old: dict, new: dict) -> dict:
+    """The splits of an earlier calibration file that this run did not make, and this run's (sorted).
+
+    A run of some families or view counts into an existing folder keeps the other splits' rows."""
+    merged = {**old, **new}
+    return {k: merged[k] for k in sorted(merged, key=_split_key)}
 
 
 def _split_key(split: str) -> tuple:

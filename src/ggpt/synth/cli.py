@@ -20,17 +20,19 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = ss.add_parser("benchmark", help="write the fixed benchmark splits and the prior calibration table")
     p.add_argument("--out", type=Path, required=True, help="output folder (outside the repository)")
-    p.add_argument("--sequences", type=int, default=8, help="sequences per split (default 8)")
+    p.add_argument("--sequences", type=int, default=None, help="sequences per split (default 8; long: 1)")
     p.add_argument("--full", action="store_true", help="32 sequences per split, as in the paper")
     p.add_argument("--families", nargs="+", default=None,
                    help="families of a bench or dev split (default indoor outdoor object; also ring, realistic)")
-    p.add_argument("--views", nargs="+", type=int, default=[4, 8, 16])
+    p.add_argument("--views", nargs="+", type=int, default=None,
+                   help="views per sequence (default 4 8 16; long: 32 50 100, the shorter ones prefixes of the longest)")
     p.add_argument("--hololens", type=Path, default=HOLOLENS, help="real RGB-D sequence for the hololens-N splits")
     p.add_argument("--no-hololens", action="store_true", help="skip the real-image splits")
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--split", choices=["bench", "dev", "ring", "realistic"], default="bench",
+    p.add_argument("--split", choices=["bench", "dev", "ring", "realistic", "long"], default="bench",
                    help="'ring' / 'realistic': the object-ring and the photometric evaluation splits (no hololens); "
-                        "'dev' draws disjoint seeds: a set to tune thresholds on, never the evaluation splits")
+                        "'dev' draws disjoint seeds: a set to tune thresholds on, never the evaluation splits; "
+                        "'long' (only when asked): indoor and outdoor walk-through sequences for scaling")
     p.set_defaults(func=run_benchmark)
 
     p = ss.add_parser("train", help="write training windows (indoor and object, 4 to 16 views, every prior profile) "
@@ -71,27 +73,31 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_benchmark(args: argparse.Namespace) -> int:
-    from ggpt.synth.bench import (STREAMS, benchmark_jobs, calibration, calibration_stem, calibration_table, run_jobs,
-                                  split_families)
+    from ggpt.synth.bench import (LONG, STREAMS, VIEW_COUNTS, benchmark_jobs, calibration, calibration_stem,
+                                  calibration_table, merge_calibration, run_jobs, split_families)
+    from ggpt.synth.long import LONG_VIEWS
 
-    sequences = 32 if args.full else args.sequences
+    long = args.split == LONG
+    sequences = 32 if args.full else args.sequences if args.sequences is not None else 1 if long else 8
+    views = tuple(args.views) if args.views is not None else LONG_VIEWS if long else VIEW_COUNTS
     families = split_families(args.split, None if args.families is None else tuple(args.families))
     hololens = None if args.no_hololens or args.split not in STREAMS else args.hololens
     if hololens is not None and not hololens.exists():
         raise FileNotFoundError(f"real sequence {hololens} does not exist (pass --no-hololens to skip it)")
     t0 = time.time()
-    jobs = benchmark_jobs(args.out, sequences, hololens, families, tuple(args.views), args.split)
+    jobs = benchmark_jobs(args.out, sequences, hololens, families, views, args.split)
     results = run_jobs(jobs, args.workers, "benchmark")
-    cal = calibration(results)
+    stem = calibration_stem(families)
+    old = args.out / f"{stem}.json"
+    cal = merge_calibration(json.loads(old.read_text()).get("splits", {}) if old.exists() else {}, calibration(results))
     wall = time.time() - t0
     table = calibration_table(cal)
     args.out.mkdir(parents=True, exist_ok=True)
-    stem = calibration_stem(families)
     (args.out / f"{stem}.json").write_text(json.dumps({"splits": cal, "sequences_per_split": sequences,
                                                        "wall_seconds": round(wall, 1)}, indent=1))
     (args.out / f"{stem}.md").write_text(table + "\n")
     print(table)
-    print(f"\n{len(jobs)} sequences in {wall:.0f} s -> {args.out}")
+    print(f"\n{len(jobs)} sequences ({len(results)} scene folders) in {wall:.0f} s -> {args.out}")
     return 0
 
 

@@ -9,6 +9,8 @@ around, 0.3 to 1 m, on a dark backdrop) is shot from a camera ring (``views.samp
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 
 from ggpt.synth.texture import Material
@@ -73,6 +75,8 @@ def _wall(b: Builder, origin, along, inward, length, height, mat, openings) -> N
     """A wall rectangle with rectangular recesses (niches, windows, doors) that go behind it.
 
     ``openings``: list of (s0, s1, h0, h1, depth, back_material) in wall coordinates (s along the wall).
+    A ``back_material`` of None leaves the recess open at the back (a passage into the next room); a
+    ``depth`` of 0 draws no sides (the room on the other side of the passage draws them).
     """
     o, a, nrm = (np.asarray(x, np.float64) for x in (origin, along, inward))
     z = np.array([0.0, 0.0, 1.0])
@@ -89,11 +93,13 @@ def _wall(b: Builder, origin, along, inward, length, height, mat, openings) -> N
         rect(prev, s0, 0, height, mat)
         rect(s0, s1, 0, h0, mat)
         rect(s0, s1, h1, height, mat)
-        rect(s0, s1, h0, h1, back, depth)
-        for s in (s0, s1):
-            b.add_quad(P(s, h0), -depth * nrm, (h1 - h0) * z, mat)
-        for h in (h0, h1):
-            b.add_quad(P(s0, h), -depth * nrm, (s1 - s0) * a, mat)
+        if back is not None:
+            rect(s0, s1, h0, h1, back, depth)
+        if depth > 0:
+            for s in (s0, s1):
+                b.add_quad(P(s, h0), -depth * nrm, (h1 - h0) * z, mat)
+            for h in (h0, h1):
+                b.add_quad(P(s0, h), -depth * nrm, (s1 - s0) * a, mat)
         prev = s1
     rect(prev, length, 0, height, mat)
 
@@ -353,12 +359,85 @@ def _floor_item(rng, b, floor: _Floor, W, D) -> None:
         b.add_cylinder(c + [0, 0, h], 0.18, 0.25, shade)
 
 
+@dataclass
+class Doorway:
+    """A passage through one wall of a room, from the floor up to ``height``.
+
+    Attributes:
+        wall: 0 the wall y = 0, 1 y = D, 2 x = 0, 3 x = W (room coordinates, floor corner at the origin).
+        s0, s1: where it starts and ends along the wall, in the wall's own coordinate: x for wall 0, W - x for
+            wall 1, D - y for wall 2, y for wall 3.
+        height: its top (m).
+        depth: the wall thickness its sides span (0: no sides; the room on the other side draws them).
+    """
+
+    wall: int
+    s0: float
+    s1: float
+    height: float
+    depth: float = 0.0
+
+
+@dataclass
+class RoomPlan:
+    """What a room of a larger world must respect.
+
+    Attributes:
+        size: (W, D) floor size (m), replacing the drawn one.
+        doorways: passages through its walls; a wall with a doorway gets no other recess and no picture
+            across it.
+        keep_free: (2, 2) floor boxes (min xy, max xy) no furniture may take (the walking route).
+    """
+
+    size: tuple[float, float]
+    doorways: tuple[Doorway, ...] = ()
+    keep_free: tuple[np.ndarray, ...] = ()
+
+
+@dataclass
+class Room:
+    """A furnished room, built in its own coordinates (floor corner at the origin, z up).
+
+    Attributes:
+        builder: its geometry and materials (add it to a larger world with ``Builder.merge``).
+        size: (W, D, H) in metres.
+        lights: its lights.
+        ambient: (3,) ambient radiance.
+        anchors: (A, 3) points worth looking at (furniture).
+    """
+
+    builder: Builder
+    size: tuple[float, float, float]
+    lights: list[Light] = field(default_factory=list)
+    ambient: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    anchors: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+
+
 def indoor_world(rng: np.random.Generator) -> World:
     """A room of 3 to 10 m with recesses, furniture, composite objects and clutter."""
+    room = indoor_room(rng)
+    W, D, H = room.size
+    margin = 0.3
+    return room.builder.build(lights=room.lights, ambient=room.ambient, background=np.zeros(3, np.float32), sky=False,
+                              free_box=np.array([[margin, margin, 0.6], [W - margin, D - margin, H - 0.4]], np.float32),
+                              family="indoor", anchors=room.anchors.astype(np.float32),
+                              meta={"size": (W, D, H), "height": (0.9, 1.9), "step": rng.uniform(0.3, 1.2),
+                                    "min_depth": 0.35, "min_valid": 0.97, "max_median_depth": 12.0})
+
+
+def indoor_room(rng: np.random.Generator, plan: RoomPlan | None = None) -> Room:
+    """The furnished room of ``indoor_world``; a ``plan`` fixes its size and adds doorways and free floor.
+
+    Without a plan the random draws are those of ``indoor_world`` (the benchmark worlds stay as they were);
+    with one the same draws are made and the size is replaced afterwards.
+    """
     b = Builder()
     W = rng.uniform(3.0, 10.0)
     D = rng.uniform(3.0, min(10.0, max(3.5, W * 1.5)))
     H = rng.uniform(2.4, 3.2)
+    if plan is not None:
+        W, D = plan.size
+    doorways = () if plan is None else plan.doorways
     lights: list[Light] = []
     paint = WALL_PAINT[rng.integers(len(WALL_PAINT))]
     wall = _plain(rng, b, paint, rng.uniform(0.02, 0.06))
@@ -392,7 +471,8 @@ def indoor_world(rng: np.random.Generator) -> World:
               ([0, D, 0], [0, -1, 0], [1, 0, 0], D), ([W, 0, 0], [0, 1, 0], [-1, 0, 0], D)]
     for k, (o, a, nrm, length) in enumerate(frames):
         o, a, nrm = (np.asarray(x, np.float64) for x in (o, a, nrm))
-        openings = _plan_openings(rng, length, H, b, lights, (o, a, nrm))
+        passages = [(d.s0, d.s1, 0.0, d.height, d.depth, None) for d in doorways if d.wall == k]
+        openings = passages or _plan_openings(rng, length, H, b, lights, (o, a, nrm))
         _wall(b, o, a, nrm, length, H, accent if k == accent_wall else wall, openings)
         skirting = _plain(rng, b, (0.9, 0.9, 0.9) if rng.random() < 0.5 else (0.3, 0.25, 0.2), 0.03)
         prev = 0.0
@@ -408,9 +488,14 @@ def indoor_world(rng: np.random.Generator) -> World:
             s = rng.uniform(w / 2 + 0.1, max(w / 2 + 0.11, length - w / 2 - 0.1))
             z = rng.uniform(1.2, min(H - 0.2 - h / 2, 1.9))
             c = o + s * a + nrm * 0.02 + [0, 0, z]
-            b.add_box(c, np.abs(a * w + nrm * 0.03) + [0, 0, h], _textured(rng, b), obstacle=False)
+            mat = _textured(rng, b)
+            if not any(s - w / 2 < e1 + 0.1 and s + w / 2 > e0 - 0.1 for e0, e1, *_ in passages):
+                b.add_box(c, np.abs(a * w + nrm * 0.03) + [0, 0, h], mat, obstacle=False)
 
     floor = _Floor(W, D)
+    reserved = [] if plan is None else [np.asarray(q, np.float64) for q in plan.keep_free]
+    for q in reserved:
+        floor.take(q)
     furniture = [(_shelf, (0.3, 0.45), (0.6, 1.6)), (_cabinet, (0.4, 0.6), (0.6, 1.8)),
                  (_sofa, (0.8, 1.0), (1.4, 2.4)), (_bed, (1.9, 2.1), (1.0, 1.8)),
                  (_desk_with_monitor, (0.6, 0.8), (1.0, 1.6))]
@@ -418,7 +503,7 @@ def indoor_world(rng: np.random.Generator) -> World:
     for _ in range(n_wall * 3):
         fn, dr, wr = furniture[rng.integers(len(furniture))]
         _against_wall(rng, b, floor, W, D, rng.uniform(*dr), rng.uniform(*wr), fn)
-        if len(floor.boxes) >= n_wall:
+        if len(floor.boxes) - len(reserved) >= n_wall:
             break
     for _ in range(int(rng.integers(1, 2 + int(W * D / 25)))):
         _table(rng, b, floor, [rng.uniform(1, W - 1), rng.uniform(1, D - 1), 0], rng.uniform(0, np.pi))
@@ -446,14 +531,9 @@ def indoor_world(rng: np.random.Generator) -> World:
         color = np.array([1.0, 0.9 + 0.1 * (1 - warm), 0.75 + 0.25 * (1 - warm)]) * rng.uniform(1.2, 2.0)
         lights.append(Light(color=color, position=p - [0, 0, 0.25], falloff=rng.uniform(2.0, 3.5), shadows=k < 2))
     ambient = np.array([0.18, 0.18, 0.19]) * rng.uniform(0.6, 1.3)
-    anchors = np.array([(q[0] + q[1]) / 2 for q in floor.boxes] or [[W / 2, D / 2]])
+    anchors = np.array([(q[0] + q[1]) / 2 for q in floor.boxes[len(reserved):]] or [[W / 2, D / 2]])
     anchors = np.concatenate([anchors, rng.uniform(0.4, 1.0, (len(anchors), 1))], 1)
-    margin = 0.3
-    return b.build(lights=lights, ambient=ambient, background=np.zeros(3, np.float32), sky=False,
-                   free_box=np.array([[margin, margin, 0.6], [W - margin, D - margin, H - 0.4]], np.float32),
-                   family="indoor", anchors=anchors.astype(np.float32),
-                   meta={"size": (W, D, H), "height": (0.9, 1.9), "step": rng.uniform(0.3, 1.2), "min_depth": 0.35,
-                         "min_valid": 0.97, "max_median_depth": 12.0})
+    return Room(b, (W, D, H), lights, ambient, anchors)
 
 
 # ----------------------------------------------------------------------------------------------- outdoor

@@ -173,6 +173,8 @@ class Renderer:
                 dist = np.full(len(p), 1e4, np.float32)
                 atten = np.ones(len(p), np.float32)
             ndl = np.clip(_dot(n, ldir), 0, None)
+            if L.region is not None:
+                ndl[~((p >= L.region[0]) & (p <= L.region[1])).all(1)] = 0.0
             if L.shadows:
                 li = np.flatnonzero(ndl > 0)
                 eps = 1e-3 * (1 + t[li])

@@ -20,7 +20,9 @@ class Light:
     """A point light (``position``) or a distant sun (``direction`` towards the light).
 
     ``falloff`` is the distance at which a point light's intensity has halved (inverse-square beyond).
-    Only lights with ``shadows`` cast shadow rays (one extra ray per pixel each).
+    Only lights with ``shadows`` cast shadow rays (one extra ray per pixel each). ``region`` (2, 3), an
+    axis-aligned box (min, max), limits a light to the surfaces inside it (a lamp lights its own room of
+    a suite, not the next one through the wall); None lights everything.
     """
 
     color: np.ndarray
@@ -28,6 +30,7 @@ class Light:
     direction: np.ndarray | None = None
     falloff: float = 3.0
     shadows: bool = False
+    region: np.ndarray | None = None
 
 
 @dataclass
@@ -184,6 +187,30 @@ class Builder:
         T = trimesh.geometry.align_vectors([0, 0, 1], z)
         v = cap.vertices @ T[:3, :3].T + (p0 + p1) / 2
         self.add_mesh(trimesh.Trimesh(v, cap.faces, process=False), mat, smooth=True, obstacle=obstacle)
+
+    def merge(self, other: "Builder", rotation: np.ndarray | None = None, offset=(0.0, 0.0, 0.0)) -> None:
+        """Add everything ``other`` built, moved by ``x -> rotation @ x + offset``, with its materials.
+
+        ``rotation`` (3, 3) must be a rotation by a multiple of 90 degrees about z (None: identity), so that
+        the obstacle boxes stay axis-aligned and exact.
+        """
+        R = np.eye(3) if rotation is None else np.asarray(rotation, np.float64)
+        if not (np.allclose(R @ R.T, np.eye(3)) and np.allclose(np.abs(R).sum(0), 1) and R[2, 2] == 1):
+            raise ValueError(f"Builder.merge: rotation must be a multiple of 90 degrees about z, got {R.tolist()}")
+        t = np.asarray(offset, np.float64)
+        first = len(self.materials)
+        self.materials.extend(other.materials)
+        start = 0  # where each of other's vertex blocks begins in its own numbering
+        for v, f, n, m in zip(other._v, other._f, other._n, other._m):
+            self._v.append(v @ R.T + t)
+            self._f.append(f - start + self._count)
+            self._n.append(n @ R.T)
+            self._m.append(m + first)
+            self._count += len(v)
+            start += len(v)
+        for box in other.obstacles:
+            corners = box @ R.T + t
+            self.obstacles.append(np.stack([corners.min(0), corners.max(0)]))
 
     def build(self, **kwargs) -> World:
         v = np.concatenate(self._v).astype(np.float32)
