@@ -113,7 +113,8 @@ def run_long_job(job: Job) -> list[tuple[Job, dict]]:
         scores = _score(seq.scene.gt, seq.priors)
         meta = {"split": LONG, "prefix_of": f"{full.parent.name}/{full.name}", "views": n,
                 "walk": overlap_stats(long.walk.overlap[:n, :n]), "walk_length_m": float(long.walk.arc[n - 1]),
-                "world": long.world.meta["layout"], "scores": scores, "profiles_version": version}
+                "world": long.world.meta["layout"], "seconds": long.seconds, "scores": scores,
+                "profiles_version": version}
         write_sequence(seq, root, meta=meta)
         np.save(root / "covisibility.npy", long.walk.overlap[:n, :n].astype(np.float32))
         results.append((replace(job, num_views=n, out=str(root), prefixes=()), scores))

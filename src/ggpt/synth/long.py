@@ -15,7 +15,8 @@ one's top-down picture is ``DIR/walk_<family>_<id>.png``.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -47,11 +48,13 @@ def long_world(family: str, seed: int, num_views: int) -> World:
 
 @dataclass
 class LongSequence:
-    """A rendered walk-through: the sequence (scene and priors), its walk and its world."""
+    """A rendered walk-through: the sequence (scene and priors), its walk, its world and the seconds each
+    step took (``seconds``: world and walk, render, priors)."""
 
     sequence: Sequence
     walk: Walk
     world: World
+    seconds: dict[str, float] = field(default_factory=dict)
 
 
 def render_long(family: str, num_views: int, seed: int, width: int = WIDTH, height: int = HEIGHT,
@@ -63,6 +66,7 @@ def render_long(family: str, num_views: int, seed: int, width: int = WIDTH, heig
     stream is used.
     """
     cfg = ViewSampling(width=width, height=height, fov_deg=get_capture(family).fov_deg)
+    t0 = time.perf_counter()
     for attempt in range(max_attempts):
         world_seed = seed * 1000 + attempt
         try:
@@ -76,6 +80,7 @@ def render_long(family: str, num_views: int, seed: int, width: int = WIDTH, heig
     else:
         raise RuntimeError(f"render_long: no walk of {num_views} views for {family} seed {seed} after "
                            f"{max_attempts} worlds")
+    t1 = time.perf_counter()
     cams = walk.cameras
     images, depths = [], []
     for i in range(num_views):
@@ -85,8 +90,11 @@ def render_long(family: str, num_views: int, seed: int, width: int = WIDTH, heig
     images_t = torch.from_numpy(np.round(np.stack(images) * 255) / 255).float()  # 8-bit, as written
     gt = GroundTruth(torch.from_numpy(np.stack(depths)), cams)
     views = Views(images_t, [f"{i:06d}" for i in range(num_views)], [(width, height)] * num_views)
+    t2 = time.perf_counter()
     priors = simulate_priors(gt, images_t, seed, profiles)
-    return LongSequence(Sequence(Scene(views, gt, priors.get("vggt")), priors, family, seed), walk, world)
+    seconds = {"world_and_walk": t1 - t0, "render": t2 - t1, "priors": time.perf_counter() - t2}
+    return LongSequence(Sequence(Scene(views, gt, priors.get("vggt")), priors, family, seed), walk, world,
+                        {k: round(v, 1) for k, v in seconds.items()})
 
 
 def prefix(seq: Sequence, n: int) -> Sequence:
