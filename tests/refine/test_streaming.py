@@ -13,6 +13,7 @@ from ggpt.refine.baseline import BaselineConfig, refine_baseline
 from ggpt.refine.ggpt_refiner import (GGPTRefineConfig, average_overlaps, batch_chunks, iter_batches,
                                       network_pixels, refine_ggpt, run_chunks)
 from ggpt.refine.patches import PatchConfig, inference_chunks, iter_inference_chunks, scene_std
+from ggpt.refine.upsample import joint_bilateral_upsample
 from ggpt.types import SfMResult
 
 
@@ -105,7 +106,23 @@ def _refine_ggpt_holding_everything(prior, sfm, net, config):
     out, out_conf = aligned.reshape(-1, 3).clone(), torch.zeros(n * h * w)
     out[idx[reached]] = mean[reached]
     out_conf[idx[reached]] = conf[reached]
-    return out.reshape(n, h, w, 3), out_conf.reshape(n, h, w), len(chunks)
+    out, out_conf = out.reshape(n, h, w, 3), out_conf.reshape(n, h, w)
+    s = config.dense_stride
+    if s > 1:  # the old off-grid fill, on copies
+        sigma = config.upsample_sigma_frac * 3.0 * scene_std(sfm.points)
+        proc = proc.reshape(n, h, w)
+        out, out_conf = out.clone(), out_conf.clone()
+        for i in range(n):
+            grid_pts = aligned[i, ::s, ::s]
+            hit = (out_conf[i, ::s, ::s] > 0).float()[..., None]
+            vals = torch.cat([(out[i, ::s, ::s] - grid_pts) * hit, hit, out_conf[i, ::s, ::s, None] * hit], dim=-1)
+            up = joint_bilateral_upsample(vals, grid_pts, aligned[i], s, sigma)
+            share = up[..., 3]
+            fill = ~proc[i] & (share > 0.5)
+            safe = share.clamp_min(1e-6)
+            out[i][fill] = aligned[i][fill] + (up[..., :3] / safe[..., None])[fill]
+            out_conf[i][fill] = (up[..., 4] / safe)[fill]
+    return out, out_conf, len(chunks)
 
 
 @pytest.mark.parametrize("max_guidance", [None, 800])
@@ -122,19 +139,23 @@ def test_streamed_ggpt_is_the_hold_everything_path(toy, monkeypatch, max_guidanc
     assert torch.equal(prior.points, before)  # the output is written into the aligned copy, not the prior
 
 
-def test_streamed_ggpt_with_a_dense_stride_is_the_old_grid_pass(toy):
-    """Stride 2: the network pixels match the old path exactly (the off-grid fill is unchanged code)."""
+@pytest.mark.parametrize("stride", [2, 3])
+def test_streamed_ggpt_with_a_dense_stride_is_the_old_path(toy, stride):
+    """Off the grid the output is filled in place of the old copies; every pixel must agree."""
     gt, prior, sfm = toy
-    cfg = GGPTRefineConfig(patches=PatchConfig(min_guidance=50, half_width_frac=0.1), max_batch_points=800,
-                           dense_stride=2)
+    cfg = GGPTRefineConfig(patches=PatchConfig(min_guidance=30, half_width_frac=0.15), max_batch_points=800,
+                           dense_stride=stride)
     pts, conf, _ = _refine_ggpt_holding_everything(prior, sfm, _wavy_net, cfg)
     rec = refine_ggpt(prior, sfm, _wavy_net, cfg)
-    grid = network_pixels(*prior.points.shape[:3], 2)
-    assert grid.sum() * 4 == grid.numel()
-    assert torch.equal(rec.points[grid], pts[grid]) and torch.equal(rec.conf[grid], conf[grid])
-    dense = prior.points.clone()
-    refine_ggpt(prior, sfm, _wavy_net, cfg, dense=dense)
-    assert torch.equal(dense, prior.points)  # a caller's input is never written into
+    grid = network_pixels(*prior.points.shape[:3], stride)
+    filled = ~grid & (conf > 0)
+    assert filled.float().mean() > 0.3  # the fill ran on many off-grid pixels
+    assert torch.equal(rec.points, pts) and torch.equal(rec.conf, conf)
+    dense = apply_sim3(align_prior_to_sfm(prior.points, sfm), prior.points)
+    given = dense.clone()
+    rec = refine_ggpt(prior, sfm, _wavy_net, cfg, dense=given)
+    assert torch.equal(given, dense)  # a caller's input is never written into
+    assert torch.equal(rec.points, pts) and torch.equal(rec.conf, conf)
 
 
 def test_ggpt_never_holds_more_than_a_batch_of_chunks(toy, monkeypatch):

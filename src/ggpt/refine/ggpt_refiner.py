@@ -14,8 +14,8 @@ points for 8 views of 518x388, 16 s with the tiny model on this 2-core machine).
 Memory, beyond the inputs, for N views of H x W, P = N H W / s^2 network pixels and M' guidance
 points: the output, 16 N H W bytes (points, written into the aligned prior at s = 1, and ``conf``),
 12 (P + M') for the points sorted along x (``patches.SortedPoints``), 36 P for the running overlap
-averages (``OverlapAverage``), at s > 1 33 P for the network pixels' inputs and 12 N H W for the
-output copy, and one batch of chunks at a time (at most ``max_batch_points`` points: their indices,
+averages (``OverlapAverage``), at s > 1 45 P for the network pixels' inputs and their grid
+(12 N H W more for an output copy when the caller passed ``dense``), and one batch of chunks at a time (at most ``max_batch_points`` points: their indices,
 the network input and the network's activations). At s = 1, 100 views of 518 x 388: 1.3 GB plus a
 batch. The chunks are made lazily (``patches.iter_inference_chunks``) and averaged as their
 predictions arrive, so no list of every chunk's indices and predictions (24 bytes per point and
@@ -215,8 +215,10 @@ def refine_ggpt(prior: Prior, sfm: SfMResult, net: Net, config: GGPTRefineConfig
     for group in iter_batches(iter_inference_chunks(dense_pts, guide, config.patches, gen), config.max_batch_points,
                               config.max_batch_chunks):
         acc.add(group, *run_batch(net, group, dense_pts, links, has_link, guide, config))
-    # the input itself becomes the output when this call made it and nothing else reads it afterwards
-    out = aligned.reshape(-1, 3) if own and idx is None else aligned.reshape(-1, 3).clone()
+    grid_input = aligned[:, ::config.dense_stride, ::config.dense_stride].clone() if idx is not None else None
+    # the input becomes the output when this call made it (no caller holds it); off the network's
+    # grid it still holds the input when the off-grid pixels are filled
+    out = aligned.reshape(-1, 3) if own else aligned.reshape(-1, 3).clone()
     out_conf = torch.zeros(n * h * w)
     for lo in range(0, dense_pts.shape[0], MERGE_BLOCK):
         mean, conf, count = acc.mean(lo, lo + MERGE_BLOCK)
@@ -229,7 +231,7 @@ def refine_ggpt(prior: Prior, sfm: SfMResult, net: Net, config: GGPTRefineConfig
     if config.dense_stride > 1:
         sigma = config.upsample_sigma_frac * 3.0 * scene_std(sfm.points)
         proc = network_pixels(n, h, w, config.dense_stride)
-        out, out_conf = _fill_off_grid(aligned, out, out_conf, proc, config.dense_stride, sigma)
+        _fill_off_grid(aligned, grid_input, out, out_conf, proc, config.dense_stride, sigma)
     colors = torch.full((n, h, w, 3), 0.5) if colors is None else colors
     return Reconstruction(out, out_conf, sfm.cameras, colors, method="ggpt")
 
@@ -256,26 +258,33 @@ def network_pixels(n: int, h: int, w: int, stride: int) -> Tensor:
     return grid.expand(n, h, w).clone()
 
 
-def _fill_off_grid(aligned: Tensor, out: Tensor, conf: Tensor, proc: Tensor, stride: int,
-                   sigma: float) -> tuple[Tensor, Tensor]:
-    """Give the pixels that skipped the network the displacement and confidence of their grid neighbours.
+def _fill_off_grid(aligned: Tensor, grid_input: Tensor, out: Tensor, conf: Tensor, proc: Tensor, stride: int,
+                   sigma: float) -> None:
+    """Give the pixels that skipped the network the displacement and confidence of their grid neighbours, in place.
 
     Only grid pixels that a chunk reached vote; a pixel whose neighbours were mostly not reached
     (vote share below 1/2) keeps the aligned prior.
+
+    Args:
+        aligned: (N, H, W, 3) the input points; only its off-grid pixels are read (it may be ``out``).
+        grid_input: (N, h, w, 3) the input points on the grid (``aligned[:, ::stride, ::stride]`` before
+            the network's outputs were written).
+        out, conf: (N, H, W, 3) and (N, H, W) with the network's outputs on the grid; off-grid pixels are filled.
+        proc: (N, H, W) bool, the grid pixels.
     """
-    out, conf = out.clone(), conf.clone()
-    for i in range(aligned.shape[0]):
-        grid_pts = aligned[i, ::stride, ::stride]
+    for i in range(out.shape[0]):
+        grid_pts = grid_input[i]
         hit = (conf[i, ::stride, ::stride] > 0).float()[..., None]
         delta = out[i, ::stride, ::stride] - grid_pts
         vals = torch.cat([delta * hit, hit, conf[i, ::stride, ::stride, None] * hit], dim=-1)
+        # the 3D weights of grid pixels (whose ``aligned`` may already be outputs) are never used: only
+        # off-grid pixels are filled
         up = joint_bilateral_upsample(vals, grid_pts, aligned[i], stride, sigma)
         share = up[..., 3]
         fill = ~proc[i] & (share > 0.5)
         safe = share.clamp_min(1e-6)
         out[i][fill] = aligned[i][fill] + (up[..., :3] / safe[..., None])[fill]
         conf[i][fill] = (up[..., 4] / safe)[fill]
-    return out, conf
 
 
 @dataclass
