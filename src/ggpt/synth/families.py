@@ -387,11 +387,14 @@ class RoomPlan:
         doorways: passages through its walls; a wall with a doorway gets no other recess and no picture
             across it.
         keep_free: (2, 2) floor boxes (min xy, max xy) no furniture may take (the walking route).
+        plain_walls: walls (numbered as ``Doorway.wall``) with no recess, niche or window: another room is
+            right behind them.
     """
 
     size: tuple[float, float]
     doorways: tuple[Doorway, ...] = ()
     keep_free: tuple[np.ndarray, ...] = ()
+    plain_walls: tuple[int, ...] = ()
 
 
 @dataclass
@@ -438,6 +441,7 @@ def indoor_room(rng: np.random.Generator, plan: RoomPlan | None = None) -> Room:
     if plan is not None:
         W, D = plan.size
     doorways = () if plan is None else plan.doorways
+    plain_walls = () if plan is None else plan.plain_walls
     lights: list[Light] = []
     paint = WALL_PAINT[rng.integers(len(WALL_PAINT))]
     wall = _plain(rng, b, paint, rng.uniform(0.02, 0.06))
@@ -472,7 +476,7 @@ def indoor_room(rng: np.random.Generator, plan: RoomPlan | None = None) -> Room:
     for k, (o, a, nrm, length) in enumerate(frames):
         o, a, nrm = (np.asarray(x, np.float64) for x in (o, a, nrm))
         passages = [(d.s0, d.s1, 0.0, d.height, d.depth, None) for d in doorways if d.wall == k]
-        openings = passages or _plan_openings(rng, length, H, b, lights, (o, a, nrm))
+        openings = passages or ([] if k in plain_walls else _plan_openings(rng, length, H, b, lights, (o, a, nrm)))
         _wall(b, o, a, nrm, length, H, accent if k == accent_wall else wall, openings)
         skirting = _plain(rng, b, (0.9, 0.9, 0.9) if rng.random() < 0.5 else (0.3, 0.25, 0.2), 0.03)
         prev = 0.0

@@ -1,7 +1,7 @@
 """Worlds for the long walk-through split: a suite of rooms (indoor) and a winding lane (outdoor).
 
-Both are staircases of axis-aligned cells, each one east or north of the one before, so that no cell
-meets another but its neighbours along the walk and a view down one cell does not see the cells two or
+Both are staircases of axis-aligned cells, each one east or north of the one before, so that cells never
+overlap (rooms may meet only through a wall) and a view down one cell sees little of the cells two or
 more steps on. Each world carries its walking route and free space for ``ggpt.synth.walk``:
 
 - ``meta["route"]`` (P, 2): corners of a polyline over free floor from the first cell to the last;
@@ -141,7 +141,8 @@ def suite_world(rng: np.random.Generator, rooms: int) -> World:
                 doorways.append(Doorway(3, s - half[k], s + half[k], door_h[k], WALL))
             else:
                 doorways.append(Doorway(1, size[k, 0] - s - half[k], size[k, 0] - s + half[k], door_h[k], WALL))
-        room = indoor_room(rng, RoomPlan(tuple(size[k]), tuple(doorways), _free_bands(r, lo[k], hi[k])))
+        plain = _party_walls(k, lo, hi)
+        room = indoor_room(rng, RoomPlan(tuple(size[k]), tuple(doorways), _free_bands(r, lo[k], hi[k]), plain))
         W, D, H = room.size
         offset = np.array([lo[k, 0], lo[k, 1], 0.0])
         b.merge(room.builder, offset=offset)
@@ -170,6 +171,18 @@ def suite_world(rng: np.random.Generator, rooms: int) -> World:
                    meta={"size": tuple(all_hi - all_lo) + (3.2,), "height": (1.4, 1.7), "min_depth": 0.35,
                          "min_valid": 0.97, "max_median_depth": 12.0, "route": np.array(route),
                          "cells": np.array(cells, np.float64), "layout": "suite", "rooms": rooms})
+
+
+def _party_walls(k: int, lo: np.ndarray, hi: np.ndarray, depth: float = 0.6) -> tuple[int, ...]:
+    """The walls of room k (numbered as ``Doorway.wall``) with another room less than ``depth`` behind them,
+    where a recess would poke through into it."""
+    out = []
+    for wall, (axis, side) in enumerate([(1, 0), (1, 1), (0, 0), (0, 1)]):
+        behind = np.stack([lo[k], hi[k]]).copy()
+        behind[:, axis] = (lo[k, axis] - depth, lo[k, axis]) if side == 0 else (hi[k, axis], hi[k, axis] + depth)
+        if any(j != k and (np.minimum(behind[1], hi[j]) > np.maximum(behind[0], lo[j])).all() for j in range(len(lo))):
+            out.append(wall)
+    return tuple(out)
 
 
 def _wall_slabs(lo: np.ndarray, hi: np.ndarray, height: float, entries: list, exits: list) -> list[np.ndarray]:

@@ -164,6 +164,25 @@ def walk_pose(route: Route, s: float, style: WalkStyle, motion: _Motion) -> np.n
     return look_at(centre, centre + direction, roll=np.deg2rad(style.roll) * wave(2.3, 4))
 
 
+def walk_candidate(world: World, probe: _Probe, route: Route, s: float, style: WalkStyle, motion: _Motion
+                   ) -> tuple[np.ndarray, torch.Tensor] | None:
+    """The pose (4, 4) and probe depth (h, w) of the walker at arc length s, or None if the view is not
+    valid: its centre outside free space, or its depth failing the world's ``min_valid`` (share of pixels
+    with a surface), ``min_depth`` (2nd percentile) or ``max_median_depth``."""
+    meta = world.meta
+    E = walk_pose(route, s, style, motion)
+    if not in_free_space(world, -E[:3, :3].T @ E[:3, 3]):
+        return None
+    d = probe.depth(E)
+    valid = d > 0
+    if valid.float().mean() < meta["min_valid"]:
+        return None
+    dv = d[valid]
+    if torch.quantile(dv, 0.02) < meta["min_depth"] or dv.median() > meta["max_median_depth"]:
+        return None
+    return E, d
+
+
 def in_free_space(world: World, centre: np.ndarray, margin: float = 0.15) -> bool:
     """Whether a camera centre is inside one of ``world.meta["cells"]`` and clear of every obstacle."""
     cells = np.asarray(world.meta["cells"])
@@ -180,12 +199,17 @@ class Walk:
         arc: (N,) their arc length along the route (m).
         overlap: (N, N) directed probe overlap (row i: share of view i's probe pixels seen in view k; diagonal 1).
         route: the rounded route they walk along.
+        targets: (N - 1,) the overlap drawn for each step (view i + 1 overlaps view i by at least this much,
+            or by ``WalkStyle.min_overlap`` where even the nearest candidate fell short).
+        motion: the sequence's draws of the style (eye height, offset, wave phases).
     """
 
     cameras: Cameras
     arc: np.ndarray
     overlap: np.ndarray
     route: Route
+    targets: np.ndarray
+    motion: _Motion
 
 
 def sample_walk(world: World, renderer: Renderer, n: int, rng: np.random.Generator, cfg: ViewSampling | None = None,
@@ -205,17 +229,7 @@ def sample_walk(world: World, renderer: Renderer, n: int, rng: np.random.Generat
     probe = _Probe(renderer, K, cfg)
 
     def candidate(s: float):
-        E = walk_pose(route, s, style, motion)
-        if not in_free_space(world, -E[:3, :3].T @ E[:3, 3]):
-            return None
-        d = probe.depth(E)
-        valid = d > 0
-        if valid.float().mean() < meta["min_valid"]:
-            return None
-        dv = d[valid]
-        if torch.quantile(dv, 0.02) < meta["min_depth"] or dv.median() > meta["max_median_depth"]:
-            return None
-        return E, d
+        return walk_candidate(world, probe, route, s, style, motion)
 
     s = 0.0
     first = candidate(s)
@@ -225,8 +239,10 @@ def sample_walk(world: World, renderer: Renderer, n: int, rng: np.random.Generat
     if first is None:
         raise RuntimeError(f"walk: no valid first view in the first {s:.1f} m of the {world.family} route")
     views = [(s, *first)]
+    targets = []
     while len(views) < n:
         target = rng.uniform(*style.overlap)
+        targets.append(target)
         s0, E0, d0 = views[-1]
         best = nearest = None
         s = s0 + style.min_step
@@ -255,7 +271,8 @@ def sample_walk(world: World, renderer: Renderer, n: int, rng: np.random.Generat
         for k in range(n):
             if i != k:
                 overlap[i, k] = probe.overlap(depths[i], views[i][1], depths[k], views[k][1])
-    return Walk(Cameras(ext, intr, cfg.width, cfg.height), np.array([v[0] for v in views]), overlap, route)
+    return Walk(Cameras(ext, intr, cfg.width, cfg.height), np.array([v[0] for v in views]), overlap, route,
+                np.array(targets), motion)
 
 
 def pair_overlap(probe: _Probe, d_a: torch.Tensor, E_a: np.ndarray, d_b: torch.Tensor, E_b: np.ndarray) -> float:
