@@ -43,7 +43,10 @@ class MatchConfig:
     second: str | None = None
     min_overlap: float = 0.05  # pairs where fewer of view i's prior points land in view k are skipped
     pairs: str = "auto"  # "auto": each view to its ``partners`` best views by prior co-visibility; "all"
-    partners: int = 8  # k of "auto"; with N <= k + 1 views "auto" matches every pair
+    # k of "auto"; with N <= k + 1 views "auto" matches every pair. Dev indoor-16 scene 0 (refined
+    # AUC@5 / pose AUC@5 after BA / ordered pairs): all 62.5 / 99.0 / 240, k 8 61.9 / 99.0 / 156,
+    # k 6 61.5 / 99.2 / 116, k 4 60.1 / 99.3 / 80
+    partners: int = 6
     device: str = "cpu"  # for learned matchers
     cycle_sigma_px: float = 0.9
     cycle_sigma_alone_px: float = 0.15
