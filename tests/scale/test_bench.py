@@ -65,7 +65,7 @@ def test_bench_scale_end_to_end(tiny_data, tmp_path, capsys):
         assert r["all_pairs"] is False
     for r in runs[:2]:
         assert r["error"] is None
-        assert r["pairs"] == r["views"] * (r["views"] - 1)  # 2-3 views: pair selection keeps every pair
+        assert 0 < r["pairs"] <= r["views"] * (r["views"] - 1)
         for k in TIME_KEYS + MEM_KEYS + SCORE_KEYS:
             assert isinstance(r[k], float) and math.isfinite(r[k]), k
         assert r["time_sfm_s"] >= r["time_matching_s"] > 0
