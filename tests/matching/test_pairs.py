@@ -56,7 +56,7 @@ def test_covisibility_matches_a_per_point_twin():
 def test_a_walk_keeps_neighbours_and_stays_connected():
     xs = [0.1 * j for j in range(12)]  # 0.1 at f = 30, width 32: 3 px a step, neighbours overlap 90 %
     prior = _plane_prior(xs)
-    sel = select_pairs(prior, 12, "auto", partners=2)
+    sel = select_pairs(prior, 12, "auto", partners=2, all_up_to=3)
     chosen = {tuple(p) for p in sel.pairs.tolist()}
     assert not sel.all_pairs and len(chosen) < 12 * 11
     assert all((k, i) in chosen for i, k in chosen)  # both directions
@@ -64,7 +64,7 @@ def test_a_walk_keeps_neighbours_and_stays_connected():
     assert all(abs(i - k) <= 2 for i, k in chosen)
     assert len(set(components(_adjacency(sel.pairs, 12)))) == 1 and sel.isolated == []
     # few views: every overlapping pair, as before pair selection existed
-    few = select_pairs(prior.subset(list(range(3))), 3, "auto", partners=2)
+    few = select_pairs(prior.subset(list(range(3))), 3, "auto", partners=2, all_up_to=0)
     assert few.all_pairs and len(few.pairs) == 6
     assert len(select_pairs(prior, 12, "all").pairs) == len(
         [(i, k) for i in range(12) for k in range(12) if i != k and 1 - abs(xs[i] - xs[k]) * 30 / 32 >= 0.05])  # min_overlap
@@ -73,7 +73,7 @@ def test_a_walk_keeps_neighbours_and_stays_connected():
 def test_two_groups_are_bridged_and_non_overlapping_views_are_isolated():
     # two tight groups (1.5-3 px apart) with 15 px between 2 and 3 and one camera far away
     xs = [0.0, 0.05, 0.1, 0.6, 0.65, 0.7, 50.0]
-    sel = select_pairs(_plane_prior(xs), 7, "auto", partners=2)
+    sel = select_pairs(_plane_prior(xs), 7, "auto", partners=2, all_up_to=0)
     chosen = {tuple(p) for p in sel.pairs.tolist()}
     assert len(sel.bridges) == 1 and (2, 3) in chosen and (3, 2) in chosen
     assert sel.isolated == [6]
@@ -94,3 +94,10 @@ def _adjacency(pairs, n):
     a = torch.zeros(n, n, dtype=torch.bool)
     a[pairs[:, 0], pairs[:, 1]] = True
     return a
+
+
+def test_up_to_eight_views_every_overlapping_pair_is_matched():
+    prior = _plane_prior([0.1 * j for j in range(8)])
+    sel = select_pairs(prior, 8, "auto", partners=2)
+    assert sel.all_pairs and len(sel.pairs) == 56
+    assert not select_pairs(prior, 8, "auto", partners=2, all_up_to=7).all_pairs

@@ -101,15 +101,16 @@ def all_ordered_pairs(n: int) -> Tensor:
     return torch.stack([i, k], 1)
 
 
-def select_pairs(prior: Prior | None, num_views: int, mode: str = "auto", partners: int = 8,
-                 min_overlap: float = 0.05) -> PairSelection:
+def select_pairs(prior: Prior | None, num_views: int, mode: str = "auto", partners: int = 6,
+                 min_overlap: float = 0.05, all_up_to: int = 8) -> PairSelection:
     """The ordered pairs ``match_views`` matches.
 
     Candidates are the pairs where each view's prior points land in the other's image for at
     least ``min_overlap`` of its pixels (both directions; a one-way overlap fails the cycle check
-    anyway). ``mode`` "all", or N <= ``partners`` + 1, keeps every candidate; "auto" keeps each
-    view's ``partners`` best candidates by ``covisibility`` agreement and connects the graph.
-    Without a prior every ordered pair is matched.
+    anyway). ``mode`` "all", N <= ``partners`` + 1 or N <= ``all_up_to`` keeps every candidate
+    (at 8 views selection would save a few of 56 pairs, and the 4- and 8-view splits keep the
+    numbers they were measured with); "auto" keeps each view's ``partners`` best candidates by
+    ``covisibility`` agreement and connects the graph. Without a prior every ordered pair is matched.
     """
     if mode not in ("auto", "all"):
         raise ValueError(f"pair selection: expected 'auto' or 'all', got {mode!r}")
@@ -122,7 +123,7 @@ def select_pairs(prior: Prior | None, num_views: int, mode: str = "auto", partne
     cand = (visible >= min_overlap) & (visible.T >= min_overlap)
     cand.fill_diagonal_(False)
     score = torch.minimum(agree, agree.T)
-    everything = mode == "all" or n <= partners + 1
+    everything = mode == "all" or n <= max(partners + 1, all_up_to)
     if everything:
         chosen = cand.clone()
         bridges: list[tuple[int, int]] = []

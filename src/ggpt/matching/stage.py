@@ -43,10 +43,11 @@ class MatchConfig:
     second: str | None = None
     min_overlap: float = 0.05  # pairs where fewer of view i's prior points land in view k are skipped
     pairs: str = "auto"  # "auto": each view to its ``partners`` best views by prior co-visibility; "all"
-    # k of "auto"; with N <= k + 1 views "auto" matches every pair. Dev indoor-16 scene 0 (refined
-    # AUC@5 / pose AUC@5 after BA / ordered pairs): all 62.5 / 99.0 / 240, k 8 61.9 / 99.0 / 156,
+    # k of "auto"; with N <= max(k + 1, all_pairs_up_to) views "auto" matches every pair. Dev
+    # indoor-16 scene 0 (refined AUC@5 / pose AUC@5 after BA / ordered pairs): all 62.5 / 99.0 / 240, k 8 61.9 / 99.0 / 156,
     # k 6 61.5 / 99.2 / 116, k 4 60.1 / 99.3 / 80
     partners: int = 6
+    all_pairs_up_to: int = 8
     device: str = "cpu"  # for learned matchers
     cycle_sigma_px: float = 0.9
     cycle_sigma_alone_px: float = 0.15
@@ -84,7 +85,8 @@ def match_views(views: Views, prior: Prior | None, config: MatchConfig | None = 
         raise ValidationError(f"match_views: prior point maps {tuple(prior.points.shape[:3])} do not match "
                               f"views {(len(views), views.height, views.width)}")
     names = [m for name in (config.matcher, config.second) if name for m in expand_matchers(name)]
-    selection = select_pairs(prior, len(views), config.pairs, config.partners, config.min_overlap)
+    selection = select_pairs(prior, len(views), config.pairs, config.partners, config.min_overlap,
+                             config.all_pairs_up_to)
     result, weighted = _match_pairs(views, prior, selection.pairs, names, config)
     result.selection = selection
     if weighted is not False:
