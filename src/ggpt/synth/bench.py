@@ -27,6 +27,7 @@ import numpy as np
 from ggpt.prior.simulated import PROFILES
 from ggpt.synth.generate import (DONE, get_capture, hash_seed, is_done, prior_filename, profiles_version,
                                  render_sequence, simulate_priors, write_sequence)
+from ggpt.types import ValidationError
 
 log = logging.getLogger(__name__)
 
@@ -188,7 +189,7 @@ def split_families(split: str, families: tuple[str, ...] | None = None) -> tuple
 
         families = LONG_FAMILIES if families is None else tuple(families)
         if not set(families) <= set(LONG_FAMILIES):
-            raise ValueError(f"benchmark split 'long' has the families {LONG_FAMILIES}, not {families}")
+            raise ValidationError(f"benchmark split 'long' has the families {LONG_FAMILIES}, not {families}")
         return families
     if split in EXTRA_FAMILIES:
         if families is not None and tuple(families) != (split,):
