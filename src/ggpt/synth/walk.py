@@ -32,13 +32,13 @@ class WalkStyle:
 
     Attributes:
         height: range of the eye height, drawn per sequence.
-        bob: amplitude of the slow up-and-down around it.
+        bob: amplitude of the up-and-down around it; bob_period its wavelength.
         weave: amplitude of the sideways sway off the route; weave_period its wavelength.
         offset: range of a constant sideways offset off the route, drawn per sequence (either side).
         yaw: amplitude of looking left and right of the walking direction; yaw_period its wavelength.
         pitch: range of the mean pitch (negative: looking down), drawn per sequence.
         pitch_amp, pitch_period: the slow variation around it.
-        roll: amplitude of the slow roll.
+        roll: amplitude of the roll; roll_period its wavelength.
         look_ahead: the walking direction points at the route this far ahead (turns begin before corners).
         corner_radius: route corners are arcs of this radius (at most 0.45 of the shorter leg).
         overlap: range of the overlap with the previous view, drawn per view.
@@ -66,6 +66,8 @@ class WalkStyle:
     min_step: float = 0.1
     max_step: float = 1.0
     min_overlap: float = 0.5
+    bob_period: float = 1.7
+    roll_period: float = 2.3
 
 
 WALK_STYLES = {
@@ -155,13 +157,13 @@ def walk_pose(route: Route, s: float, style: WalkStyle, motion: _Motion) -> np.n
     t = route.tangent(s)
     normal = np.array([-t[1], t[0]])
     xy = route.at(s) + (motion.offset + style.weave * wave(style.weave_period, 0)) * normal
-    centre = np.array([xy[0], xy[1], motion.height + style.bob * wave(1.7, 1)])
+    centre = np.array([xy[0], xy[1], motion.height + style.bob * wave(style.bob_period, 1)])
     ahead = route.at(s + style.look_ahead) - route.at(s)
     heading = ahead if np.linalg.norm(ahead) > 0.2 * style.look_ahead else t
     yaw = np.arctan2(heading[1], heading[0]) + np.deg2rad(style.yaw) * wave(style.yaw_period, 2)
     pitch = np.deg2rad(motion.pitch + style.pitch_amp * wave(style.pitch_period, 3))
     direction = np.array([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), np.sin(pitch)])
-    return look_at(centre, centre + direction, roll=np.deg2rad(style.roll) * wave(2.3, 4))
+    return look_at(centre, centre + direction, roll=np.deg2rad(style.roll) * wave(style.roll_period, 4))
 
 
 def walk_candidate(world: World, probe: _Probe, route: Route, s: float, style: WalkStyle, motion: _Motion
