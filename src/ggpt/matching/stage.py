@@ -45,7 +45,7 @@ class MatchConfig:
     pairs: str = "auto"  # "auto": each view to its ``partners`` best views by prior co-visibility; "all"
     # k of "auto"; with N <= max(k + 1, all_pairs_up_to) views "auto" matches every pair. Dev
     # indoor-16 scene 0 (refined AUC@5 / pose AUC@5 after BA / ordered pairs): all 62.5 / 99.0 / 240, k 8 61.9 / 99.0 / 156,
-    # k 6 61.5 / 99.2 / 116, k 4 60.1 / 99.3 / 80
+    # k 6 61.5 / 99.2 / 116, k 4 60.1 / 99.3 / 80; dev outdoor-16 scene 0: all 19.8 / 99.2 / 236, k 6 18.4 / 99.0 / 118
     partners: int = 6
     all_pairs_up_to: int = 8
     device: str = "cpu"  # for learned matchers
