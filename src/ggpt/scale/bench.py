@@ -270,7 +270,7 @@ def run(args: argparse.Namespace) -> int:
             if n > seq.views:
                 log.info("bench scale: %s has %d views; %d skipped", seq.root, seq.views, n)
                 continue
-            for exhaustive in ((False, True) if args.all_pairs else (False,)):
+            for exhaustive in ((False, True) if args.all_pairs and n <= args.all_pairs_up_to else (False,)):
                 t0 = time.perf_counter()
                 row = run_one(seq, n, exhaustive, args)
                 rows.append(row)
@@ -304,6 +304,8 @@ def register_bench(sub) -> None:
     p.add_argument("--views", type=int, nargs="+", default=[8, 16, 32, 50, 100], help="view counts to run")
     p.add_argument("--families", nargs="+", default=["indoor", "outdoor"])
     p.add_argument("--all-pairs", action="store_true", help="also run with every pair matched (the exhaustive rows)")
+    p.add_argument("--all-pairs-up-to", type=int, default=32,
+                   help="exhaustive rows only up to this many views (50 views are 2450 pairs; default 32)")
     p.add_argument("--partners", type=int, default=0, help="k of pair selection (0: MatchConfig's default)")
     p.add_argument("--refine", default=PipelineConfig().refine, choices=METHODS, help="refiner (default: the pipeline's)")
     p.add_argument("--checkpoint", default=None, help="GGPT weights for --refine ggpt (default: the shipped ones)")
