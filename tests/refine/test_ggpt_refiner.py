@@ -1,6 +1,6 @@
 import torch
 
-from ggpt.refine.ggpt_refiner import average_overlaps, batch_chunks, make_training_sample, refine_ggpt
+from ggpt.refine.ggpt_refiner import OverlapAverage, iter_batches, make_training_sample, refine_ggpt
 from ggpt.refine.patches import Chunk, PatchConfig
 from ggpt.geometry.align import apply_sim3
 from ggpt.refine.align import align_prior_to_sfm
@@ -25,7 +25,11 @@ def test_average_overlaps_matches_a_loop():
         chunks.append(Chunk(torch.zeros(3), 1.0, idx, torch.arange(0), 0))
         preds.append(torch.randn(20, 3, generator=g))
         confs.append(torch.rand(20, generator=g))
-    mean, conf, count = average_overlaps(50, chunks, preds, confs)
+    acc = OverlapAverage(50)
+    acc.add(chunks[:2], preds[:2], confs[:2])  # chunks arrive in batches
+    acc.add(chunks[2:], preds[2:], confs[2:])
+    mean, conf, count = acc.mean()
+    assert all(torch.equal(a, b) for a, b in zip(acc.mean(10, 30), (mean[10:30], conf[10:30], count[10:30])))
     for p in range(50):
         hits = [(pr[(ch.dense_idx == p).nonzero()[0, 0]], cf[(ch.dense_idx == p).nonzero()[0, 0]])
                 for ch, pr, cf in zip(chunks, preds, confs) if (ch.dense_idx == p).any()]
@@ -39,7 +43,7 @@ def test_average_overlaps_matches_a_loop():
 
 def test_batch_chunks_respects_the_point_budget():
     chunks = [Chunk(torch.zeros(3), 1.0, torch.arange(n), torch.arange(0), 0) for n in (50, 60, 200, 10, 10)]
-    groups = batch_chunks(chunks, max_points=120, max_chunks=2)
+    groups = list(iter_batches(iter(chunks), max_points=120, max_chunks=2))
     assert [[c.num_points for c in gr] for gr in groups] == [[50, 60], [200], [10, 10]]
 
 

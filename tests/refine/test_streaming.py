@@ -10,8 +10,7 @@ from ggpt.geometry.align import apply_sim3
 from ggpt.refine import ggpt_refiner
 from ggpt.refine.align import _fit_sample, align_prior_to_sfm, robust_umeyama, sample_linked, transform_maps
 from ggpt.refine.baseline import BaselineConfig, refine_baseline
-from ggpt.refine.ggpt_refiner import (GGPTRefineConfig, average_overlaps, batch_chunks, iter_batches,
-                                      network_pixels, refine_ggpt, run_chunks)
+from ggpt.refine.ggpt_refiner import GGPTRefineConfig, iter_batches, network_pixels, refine_ggpt, run_batch
 from ggpt.refine.patches import PatchConfig, inference_chunks, iter_inference_chunks, scene_std
 from ggpt.refine.upsample import joint_bilateral_upsample
 from ggpt.types import SfMResult
@@ -82,9 +81,10 @@ def test_chunks_made_lazily_are_the_chunks_of_the_list():
     assert all(torch.equal(a.dense_idx, b.dense_idx) and torch.equal(a.guide_idx, b.guide_idx)
                for a, b in zip(chunks, lazy))
     assert torch.equal(covered, lazy_covered) and covered.all()
-    sizes = [c.num_points for c in chunks]
-    assert [len(b) for b in iter_batches(iter(chunks), 2 * max(sizes), 3)] == \
-        [len(b) for b in batch_chunks(chunks, 2 * max(sizes), 3)]
+    budget = 2 * max(c.num_points for c in chunks)
+    batches = list(iter_batches(iter(lazy), budget, 3))
+    assert [c for b in batches for c in b] == lazy and len(batches) > 2
+    assert all(len(b) <= 3 and (len(b) == 1 or sum(c.num_points for c in b) <= budget) for b in batches)
 
 
 def _refine_ggpt_holding_everything(prior, sfm, net, config):
@@ -100,8 +100,28 @@ def _refine_ggpt_holding_everything(prior, sfm, net, config):
     if config.max_guidance is not None and guide.shape[0] > config.max_guidance:
         guide = guide[torch.randperm(guide.shape[0], generator=gen)[:config.max_guidance]]
     chunks, _ = inference_chunks(dense, guide, config.patches, gen)
-    preds, confs = run_chunks(net, chunks, dense, links, has_link, guide, config)
-    mean, conf, count = average_overlaps(dense.shape[0], chunks, preds, confs)
+    preds, confs, groups = [], [], []
+    for ch in chunks:  # the old greedy grouping of the whole list
+        if groups and (sum(c.num_points for c in groups[-1]) + ch.num_points > config.max_batch_points
+                       or len(groups[-1]) >= config.max_batch_chunks):
+            groups.append([ch])
+        elif groups:
+            groups[-1].append(ch)
+        else:
+            groups = [[ch]]
+    for group in groups:
+        p, c = run_batch(net, group, dense, links, has_link, guide, config)
+        preds += p
+        confs += c
+    total = torch.zeros(dense.shape[0], 3, dtype=torch.float64)
+    csum = torch.zeros(dense.shape[0], dtype=torch.float64)
+    count = torch.zeros(dense.shape[0], dtype=torch.long)
+    for ch, p, c in zip(chunks, preds, confs):
+        total.index_add_(0, ch.dense_idx, p.double())
+        csum.index_add_(0, ch.dense_idx, c.double())
+        count.index_add_(0, ch.dense_idx, torch.ones_like(ch.dense_idx))
+    den = count.clamp_min(1).double()
+    mean, conf = (total / den[:, None]).float(), (csum / den).float()
     reached = count > 0
     out, out_conf = aligned.reshape(-1, 3).clone(), torch.zeros(n * h * w)
     out[idx[reached]] = mean[reached]

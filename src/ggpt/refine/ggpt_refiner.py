@@ -97,21 +97,6 @@ class OverlapAverage:
         return (self.total[lo:hi] / den[:, None]).float(), (self.csum[lo:hi] / den).float(), count.long()
 
 
-def average_overlaps(num_points: int, chunks: list[Chunk], preds: list[Tensor],
-                     conf: list[Tensor] | None = None) -> tuple[Tensor, Tensor, Tensor]:
-    """Mean prediction per dense point over the chunks that hold it.
-
-    Args:
-        num_points: P, the number of dense points.
-        chunks: the chunks; ``preds[b]`` (Pd_b, 3) and ``conf[b]`` (Pd_b,) are for ``chunks[b].dense_idx``.
-    Returns:
-        (P, 3) mean predictions (zero where count is 0), (P,) mean confidence, (P,) long counts.
-    """
-    acc = OverlapAverage(num_points)
-    acc.add(chunks, preds, conf)
-    return acc.mean()
-
-
 def iter_batches(chunks: Iterable[Chunk], max_points: int, max_chunks: int) -> Iterator[list[Chunk]]:
     """Greedy consecutive groups of chunks with at most ``max_points`` points (or one chunk) and
     ``max_chunks``, made as the chunks arrive."""
@@ -125,27 +110,6 @@ def iter_batches(chunks: Iterable[Chunk], max_points: int, max_chunks: int) -> I
         n += ch.num_points
     if cur:
         yield cur
-
-
-def batch_chunks(chunks: list[Chunk], max_points: int, max_chunks: int) -> list[list[Chunk]]:
-    """All of ``iter_batches`` as a list."""
-    return list(iter_batches(chunks, max_points, max_chunks))
-
-
-def run_chunks(net: Net, chunks: list[Chunk], dense: Tensor, links: Tensor, has_link: Tensor, guide: Tensor,
-               config: GGPTRefineConfig = GGPTRefineConfig()) -> tuple[list[Tensor], list[Tensor]]:
-    """Network predictions of the dense points of every chunk, de-normalised to X_s's frame.
-
-    Returns:
-        per chunk, (Pd, 3) predicted positions and (Pd,) confidence.
-    """
-    preds: list[Tensor] = []
-    confs: list[Tensor] = []
-    for group in batch_chunks(chunks, config.max_batch_points, config.max_batch_chunks):
-        p, c = run_batch(net, group, dense, links, has_link, guide, config)
-        preds += p
-        confs += c
-    return preds, confs
 
 
 def run_batch(net: Net, group: list[Chunk], dense: Tensor, links: Tensor, has_link: Tensor, guide: Tensor,
