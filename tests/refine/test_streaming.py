@@ -47,7 +47,7 @@ def test_sample_linked_is_robust_umeyamas_own_draw(toy):
 
 
 def test_transform_maps_is_apply_sim3(toy):
-    gt, prior, sfm = toy
+    _, prior, sfm = toy
     sim = align_prior_to_sfm(prior.points, sfm)
     assert torch.equal(transform_maps(sim, prior.points), apply_sim3(sim, prior.points))
 
@@ -147,7 +147,7 @@ def _refine_ggpt_holding_everything(prior, sfm, net, config):
 
 @pytest.mark.parametrize("max_guidance", [None, 800])
 def test_streamed_ggpt_is_the_hold_everything_path(toy, monkeypatch, max_guidance):
-    gt, prior, sfm = toy
+    _, prior, sfm = toy
     cfg = GGPTRefineConfig(patches=PatchConfig(min_guidance=50, half_width_frac=0.1), max_batch_points=1500,
                            max_batch_chunks=3, max_guidance=max_guidance)
     monkeypatch.setattr(ggpt_refiner, "MERGE_BLOCK", 500)  # several merge blocks on a 2304-pixel scene
@@ -162,7 +162,7 @@ def test_streamed_ggpt_is_the_hold_everything_path(toy, monkeypatch, max_guidanc
 @pytest.mark.parametrize("stride", [2, 3])
 def test_streamed_ggpt_with_a_dense_stride_is_the_old_path(toy, stride):
     """Off the grid the output is filled in place of the old copies; every pixel must agree."""
-    gt, prior, sfm = toy
+    _, prior, sfm = toy
     cfg = GGPTRefineConfig(patches=PatchConfig(min_guidance=30, half_width_frac=0.15), max_batch_points=800,
                            dense_stride=stride)
     pts, conf, _ = _refine_ggpt_holding_everything(prior, sfm, _wavy_net, cfg)
@@ -179,7 +179,7 @@ def test_streamed_ggpt_with_a_dense_stride_is_the_old_path(toy, stride):
 
 
 def test_ggpt_never_holds_more_than_a_batch_of_chunks(toy, monkeypatch):
-    gt, prior, sfm = toy
+    _, prior, sfm = toy
     made: list[weakref.ref] = []
     lazy = ggpt_refiner.iter_inference_chunks
 

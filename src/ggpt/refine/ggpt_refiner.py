@@ -15,11 +15,11 @@ Memory, beyond the inputs, for N views of H x W, P = N H W / s^2 network pixels 
 points: the output, 16 N H W bytes (points, written into the aligned prior at s = 1, and ``conf``),
 12 (P + M') for the points sorted along x (``patches.SortedPoints``), 36 P for the running overlap
 averages (``OverlapAverage``), at s > 1 45 P for the network pixels' inputs and their grid
-(12 N H W more for an output copy when the caller passed ``dense``), and one batch of chunks at a time (at most ``max_batch_points`` points: their indices,
-the network input and the network's activations). At s = 1, 100 views of 518 x 388: 1.3 GB plus a
-batch. The chunks are made lazily (``patches.iter_inference_chunks``) and averaged as their
-predictions arrive, so no list of every chunk's indices and predictions (24 bytes per point and
-chunk that holds it) is kept.
+(12 N H W more for an output copy when the caller passed ``dense``), and one batch of chunks at a
+time (at most ``max_batch_points`` points: their indices, the network input and the network's
+activations). At s = 1, 100 views of 518 x 388: 1.3 GB plus a batch. The chunks are made lazily
+(``patches.iter_inference_chunks``) and averaged as their predictions arrive, so no list of every
+chunk's indices and predictions (24 bytes per point and chunk that holds it) is kept.
 
 The network is any callable ``net(coords, is_guidance, link, has_link, offsets) -> (x_hat, conf)``
 on the concatenated points of B chunks (coords (P, 3) in each chunk's unit cube, offsets (B,)
@@ -28,8 +28,8 @@ cumulative counts); x_hat (P, 3) is in the same unit cubes, conf (P,) >= 1.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, Iterator
 
 import torch
 from torch import Tensor

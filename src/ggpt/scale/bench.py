@@ -187,7 +187,7 @@ def run_one(seq: Sequence, n: int, all_pairs: bool, args: argparse.Namespace) ->
         code = "import sys; from ggpt.scale.bench import _worker; _worker(sys.argv[1])"
         try:
             proc = subprocess.run([sys.executable, "-c", code, json.dumps(spec)], capture_output=True, text=True,
-                                  timeout=args.timeout)
+                                  timeout=args.timeout, check=False)
             stdout, stderr, rc = proc.stdout, proc.stderr, proc.returncode
         except subprocess.TimeoutExpired as exc:
             stdout = exc.stdout.decode() if isinstance(exc.stdout, bytes) else (exc.stdout or "")

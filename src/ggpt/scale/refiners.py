@@ -90,7 +90,7 @@ def measure(payload: Path, what: str, n: int, timeout: float = 1800) -> dict:
     code = "import sys; from ggpt.scale.refiners import _worker; _worker(sys.argv[1], sys.argv[2], int(sys.argv[3]))"
     try:
         proc = subprocess.run([sys.executable, "-c", code, str(payload), what, str(n)], capture_output=True,
-                              text=True, timeout=timeout)
+                              text=True, timeout=timeout, check=False)
     except subprocess.TimeoutExpired:
         return {"what": what, "views": n, "error": f"timeout after {timeout:.0f} s"}
     if proc.returncode != 0:

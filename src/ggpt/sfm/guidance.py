@@ -14,7 +14,7 @@ Unsorted observations (not what ``run_sfm`` returns) take the K-sized path of ``
 
 from __future__ import annotations
 
-from typing import Iterator
+from collections.abc import Iterator
 
 import torch
 from torch import Tensor
