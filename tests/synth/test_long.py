@@ -16,7 +16,7 @@ from ggpt.synth.generate import hash_seed, simulate_priors
 from ggpt.synth.long import prefix, render_long
 from ggpt.synth.walk import overlap_stats
 
-TINY = dict(width=48, height=36)
+TINY = {"width": 48, "height": 36}
 
 
 @pytest.fixture(scope="module")

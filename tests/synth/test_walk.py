@@ -111,7 +111,7 @@ def test_steps_are_the_farthest_that_keep_the_drawn_overlap(tiny_walk):
 
 
 def test_neighbours_overlap_and_far_views_overlap_less(tiny_walk):
-    world, renderer, walk = tiny_walk
+    _, renderer, walk = tiny_walk
     o = walk.overlap
     sym = (o + o.T) / 2
     cons = np.diag(sym, 1)

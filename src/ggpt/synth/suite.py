@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ggpt.synth.families import (Doorway, RoomPlan, _building, _car, _jitter, _plain, indoor_room)
+from ggpt.synth.families import Doorway, RoomPlan, _building, _car, _jitter, _plain, indoor_room
 from ggpt.synth.texture import Material
 from ggpt.synth.world import Builder, Light, World, rot_z
 
@@ -143,7 +143,7 @@ def suite_world(rng: np.random.Generator, rooms: int) -> World:
                 doorways.append(Doorway(1, size[k, 0] - s - half[k], size[k, 0] - s + half[k], door_h[k], WALL))
         plain = _party_walls(k, lo, hi)
         room = indoor_room(rng, RoomPlan(tuple(size[k]), tuple(doorways), _free_bands(r, lo[k], hi[k]), plain))
-        W, D, H = room.size
+        H = room.size[2]
         offset = np.array([lo[k, 0], lo[k, 1], 0.0])
         b.merge(room.builder, offset=offset)
         region = np.array([[lo[k, 0] - WALL, lo[k, 1] - WALL, -0.1], [hi[k, 0] + WALL, hi[k, 1] + WALL, H + 0.1]])

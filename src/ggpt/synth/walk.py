@@ -146,7 +146,7 @@ class _Motion:
     phases: np.ndarray  # (5,) weave, bob, yaw, pitch, roll
 
     @classmethod
-    def draw(cls, style: WalkStyle, rng: np.random.Generator) -> "_Motion":
+    def draw(cls, style: WalkStyle, rng: np.random.Generator) -> _Motion:
         return cls(rng.uniform(*style.height), rng.uniform(*style.offset) * rng.choice([-1.0, 1.0]),
                    rng.uniform(*style.pitch), rng.uniform(0, 2 * np.pi, 5))
 
@@ -295,6 +295,6 @@ def overlap_stats(overlap: np.ndarray, far: int = 15, little: float = 0.05) -> d
     i, k = np.triu_indices(n, far)
     farv = sym[i, k]
     return {"views": n, "consecutive_median": float(np.median(cons)) if n > 1 else None,
-            "consecutive_min": float(cons.min()) if n > 1 else None, "far_pairs": int(len(farv)),
+            "consecutive_min": float(cons.min()) if n > 1 else None, "far_pairs": len(farv),
             "far_share_below": float((farv < little).mean()) if len(farv) else None,
             "far_max": float(farv.max()) if len(farv) else None}
