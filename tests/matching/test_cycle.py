@@ -83,6 +83,8 @@ def _support_slow(warp, err, tol, cycle_px):
                 for v in range(h):
                     for u in range(w):
                         x, y = warp[i, j, v, u].tolist()
+                        if not err[i, k, v, u] < cycle_px:  # only consistent matches i -> k are judged
+                            continue
                         if not (err[i, j, v, u] < cycle_px and 0 <= x <= w - 1 and 0 <= y <= h - 1):
                             continue
                         e_jk = torch.where(err[j, k] < cycle_px, err[j, k], torch.full_like(err[j, k], 1e3))

@@ -84,10 +84,10 @@ def test_two_groups_are_bridged_and_non_overlapping_views_are_isolated():
 def test_without_a_prior_every_pair_is_matched_and_the_stride_bounds_the_cost():
     sel = select_pairs(None, 4)
     assert len(sel.pairs) == 12 and sel.all_pairs
-    assert score_stride(8, 388, 518) == 1
-    for n in (16, 50, 100):
+    assert score_stride(5, 388, 518) == 1
+    for n in (8, 16, 50, 100):
         s = score_stride(n, 388, 518)
-        assert n * n * 388 * 518 / s**2 <= 64_000_000 < n * n * 388 * 518 / max(s - 1, 1) ** 2 or s == 1
+        assert n * n * 388 * 518 / s**2 <= 16_000_000 < n * n * 388 * 518 / max(s - 1, 1) ** 2 or s == 1
 
 
 def _adjacency(pairs, n):

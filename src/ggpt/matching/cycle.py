@@ -79,7 +79,7 @@ def transitive_support(matches, tol_px: float = 1.5, max_views: int = 6, cycle_p
     Args:
         matches: ``ggpt.types.Matches`` of P ordered pairs of N views.
     Returns:
-        (P, H, W) bool; False everywhere when N < 3.
+        (P, H, W) bool; False everywhere when N < 3, and where i -> k is not cycle-consistent.
     """
     n, pairs = matches.num_views, matches.pairs
     warp, cycle_err = matches.warp, matches.cycle_error
@@ -93,15 +93,19 @@ def transitive_support(matches, tol_px: float = 1.5, max_views: int = 6, cycle_p
         score = torch.minimum(overlap[i], overlap[:, k])
         score[[i, k]] = 0.0
         thirds = [j for j in torch.argsort(score, descending=True)[:max_views].tolist() if score[j] > 0]
-        if not thirds:
+        # only where i -> k is itself cycle-consistent can it pass the masks of the SfM stage (their
+        # cycle threshold is the same 4 px), so the paths are looked up at those pixels alone
+        v, u = torch.nonzero(consistent[p], as_tuple=True)
+        if not thirds or len(v) == 0:
             continue
         first = matches.index[i, thirds]  # pairs (i, j) and (j, k), matched since their overlap is > 0
         second_leg = matches.index[thirds, k]
         legs = torch.cat([warp[second_leg].permute(0, 3, 1, 2),
                           torch.where(consistent[second_leg], cycle_err[second_leg], 1e3)[:, None]], dim=1)
         # T[j, k] and its cycle error looked up at T[i, j](u), all third views j in one call
-        second, inside = _sample_channels_first(legs, warp[first])  # (J, 3, H, W), (J, H, W)
-        ok = inside & consistent[first] & (second[:, 2] < cycle_px)
-        close = (second[:, :2] - warp[p].permute(2, 0, 1)[None]).square().sum(dim=1) < tol_px * tol_px
-        support[p] = (ok & close).any(dim=0)
+        at = warp[first][:, v, u][:, None]  # (J, 1, K, 2)
+        second, inside = _sample_channels_first(legs, at)  # (J, 3, 1, K), (J, 1, K)
+        ok = inside[:, 0] & consistent[first][:, v, u] & (second[:, 2, 0] < cycle_px)
+        close = (second[:, :2, 0] - warp[p, v, u].T[None]).square().sum(dim=1) < tol_px * tol_px
+        support[p, v, u] = (ok & close).any(dim=0)
     return support

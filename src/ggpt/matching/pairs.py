@@ -10,8 +10,9 @@ pair between two pieces is added until it is connected or no overlapping pair is
 that overlap nothing are reported by the SfM stage, as before).
 
 Cost: the score projects a pixel subsample (``stride``) of every view into every camera, about
-N^2 H W / stride^2 projections; ``stride`` grows with N so that this stays near
-``SCORE_BUDGET`` (about a second on one core).
+N^2 H W / stride^2 projections; when it selects pairs ``stride`` grows with N so that this stays
+near ``SCORE_BUDGET`` (about a second on one core). When every pair is kept anyway (few views)
+all pixels are projected, so that the ``min_overlap`` rule is exactly the one matching used before.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from ggpt.types import Prior
 
 log = logging.getLogger(__name__)
 
-SCORE_BUDGET = 64_000_000  # point projections the co-visibility score may cost
+SCORE_BUDGET = 16_000_000  # point projections the co-visibility score may cost when it selects pairs
 
 
 @dataclass
@@ -119,11 +120,12 @@ def select_pairs(prior: Prior | None, num_views: int, mode: str = "auto", partne
         nan = torch.full((n, n), float("nan"))
         return PairSelection(all_ordered_pairs(n), nan, nan.clone(), True)
     _, h, w, _ = prior.points.shape
-    visible, agree = covisibility(prior, score_stride(n, h, w))
+    everything = mode == "all" or n <= max(partners + 1, all_up_to)
+    # every pixel where the min_overlap rule alone decides (the numbers of all pairs stay exact)
+    visible, agree = covisibility(prior, 1 if everything else score_stride(n, h, w))
     cand = (visible >= min_overlap) & (visible.T >= min_overlap)
     cand.fill_diagonal_(False)
     score = torch.minimum(agree, agree.T)
-    everything = mode == "all" or n <= max(partners + 1, all_up_to)
     if everything:
         chosen = cand.clone()
         bridges: list[tuple[int, int]] = []
