@@ -152,7 +152,9 @@ def _worker(spec_json: str) -> None:
                time_sfm_s=g.timings["time_matching_s"] + g.timings["time_sfm_s"],
                time_ba_s=sfm.timings.get("time_ba_s"), time_dlt_s=sfm.timings.get("time_dlt_s"),
                time_guidance_s=sfm.timings.get("time_guidance_s"), grounding_rounds=g.timings["grounding_rounds"],
-               ba_decision=sfm.ba_report.get("ba_decision"))
+               ba_decision=sfm.ba_report.get("ba_decision"), ba_reason=sfm.ba_report.get("ba_reason"),
+               ba_held_back_views=sfm.ba_report.get("ba_held_back_views"),
+               time_anchors_s=sfm.timings.get("time_anchors_s"))
     publish()
     with meter.stage("refine"):
         rec = refine(prior, sfm, method=spec["refine"], checkpoint=spec.get("checkpoint"), colors=views.images)
