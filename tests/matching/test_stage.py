@@ -113,3 +113,11 @@ def test_two_views_use_the_pair_sigma(plane, monkeypatch):
     expected = torch.exp(-0.5 * (m.cycle_error / 0.4) ** 2)
     assert m.pairs.tolist() == [[0, 1], [1, 0]]
     assert torch.allclose(m.certainty, expected)
+
+
+def test_threaded_matching_gives_the_same_matches(plane):
+    views, prior, _, _ = plane(n_views=4)
+    one = match_views(views, prior, MatchConfig(workers=1))
+    two = match_views(views, prior, MatchConfig(workers=2))
+    assert torch.equal(one.pairs, two.pairs) and torch.equal(one.warp, two.warp)
+    assert torch.equal(one.certainty, two.certainty) and torch.equal(one.cycle_error, two.cycle_error)

@@ -48,6 +48,7 @@ class MatchConfig:
     # k 6 61.5 / 99.2 / 116, k 4 60.1 / 99.3 / 80; dev outdoor-16 scene 0: all 19.8 / 99.2 / 236, k 6 18.4 / 99.0 / 118
     partners: int = 6
     all_pairs_up_to: int = 8
+    workers: int = 0  # pairs matched at once on threads; 0: torch's thread count (set by the command)
     device: str = "cpu"  # for learned matchers
     cycle_sigma_px: float = 0.9
     cycle_sigma_alone_px: float = 0.15
@@ -141,16 +142,21 @@ def _match_pairs(views: Views, prior: Prior | None, pairs: Tensor, names: list[s
     cyc = torch.full((p_all, h, w), float("inf"))
     weighted = torch.zeros(p_all, h, w, dtype=torch.bool) if mixed else flags[0]
     starts = InitialWarps(views, prior, config) if prior is not None else None
-    for a, b in pairs.tolist():
-        if a > b:
-            continue
-        pab, pba = int(index[a, b]), int(index[b, a])
+
+    def match_pair(a: int, b: int, members: list) -> list:
+        """Both directions of (a, b) by every matcher, with their cycle errors (no shared state)."""
         init_ab = starts.warp(a, b) if starts is not None else None
         init_ba = starts.warp(b, a) if starts is not None else None
-        for j, (name, matcher) in enumerate(zip(names, matchers)):
+        out = []
+        for name, matcher in zip(names, members):
             fw = _run(matcher, name, views, a, b, init_ab, (h, w))
             bw = _run(matcher, name, views, b, a, init_ba, (h, w))
-            e_ab, e_ba = pair_cycle_error(fw.warp, bw.warp), pair_cycle_error(bw.warp, fw.warp)
+            out.append((fw, bw, pair_cycle_error(fw.warp, bw.warp), pair_cycle_error(bw.warp, fw.warp)))
+        return out
+
+    def store(a: int, b: int, results: list) -> None:
+        pab, pba = int(index[a, b]), int(index[b, a])
+        for j, (fw, bw, e_ab, e_ba) in enumerate(results):
             for p, r, e in ((pab, fw, e_ab), (pba, bw, e_ba)):
                 take = e < cyc[p] if j else torch.ones_like(e, dtype=torch.bool)
                 warp[p] = torch.where(take[..., None], r.warp, warp[p])
@@ -158,9 +164,63 @@ def _match_pairs(views: Views, prior: Prior | None, pairs: Tensor, names: list[s
                 cyc[p] = torch.where(take, e, cyc[p])
                 if mixed:
                     weighted[p] = torch.where(take, flags[j], weighted[p])
+
+    jobs = [(a, b) for a, b in pairs.tolist() if a < b]
+    workers = min(config.workers or torch.get_num_threads(), len(jobs))
+    if starts is not None and starts.features is not None:
+        workers = 1  # the sparse correction caches per pair: kept on one thread
+    if workers <= 1:
+        for a, b in jobs:
+            store(a, b, match_pair(a, b, matchers))
+    else:
+        _match_threaded(jobs, workers, lambda: [build_matcher(name, config) for name in names], match_pair, store)
     if starts is not None and starts.features is not None:
         log.info("matching: %s", starts.summary())
     return Matches(pairs, warp, certainty, cyc, n), weighted
+
+
+def _match_threaded(jobs: list[tuple[int, int]], workers: int, make_matchers, match_pair, store) -> None:
+    """Pairs on ``workers`` threads, each with matchers of its own; results stored in job order.
+
+    OpenCV and torch release the GIL in the flows, remaps and lookups, so the threads run on the
+    cores at once; OpenCV's and torch's own threads are set to one meanwhile (workers x threads
+    never exceeds the cores), and at most 2 x ``workers`` pairs are in flight, so memory stays at a
+    few pairs beyond the result. The result does not depend on ``workers``.
+    """
+    import threading
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    import cv2
+
+    local = threading.local()
+
+    def run(ab):
+        if not hasattr(local, "matchers"):
+            local.matchers = make_matchers()
+        return ab, match_pair(*ab, local.matchers)
+
+    cv_threads, torch_threads = cv2.getNumThreads(), torch.get_num_threads()
+    cv2.setNumThreads(1)
+    torch.set_num_threads(1)
+    try:
+        with ThreadPoolExecutor(workers) as pool:
+            pending: deque = deque()
+            todo = iter(jobs)
+            for ab in todo:
+                pending.append(pool.submit(run, ab))
+                if len(pending) >= 2 * workers:
+                    store(*_unpack(pending.popleft().result()))
+            while pending:
+                store(*_unpack(pending.popleft().result()))
+    finally:
+        cv2.setNumThreads(cv_threads)
+        torch.set_num_threads(torch_threads)
+
+
+def _unpack(item):
+    (a, b), results = item
+    return a, b, results
 
 
 def _run(matcher, name: str, views: Views, i: int, k: int, init, shape: tuple[int, int]):

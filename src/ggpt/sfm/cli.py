@@ -30,6 +30,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--second", default=None, help="a second matcher to ensemble with")
     p.add_argument("--sparse-init", action="store_true",
                    help="correct the prior's starting warps by SIFT matches + PnP first (ggpt.matching.sparse)")
+    p.add_argument("--pairs", choices=["auto", "all"], default="auto",
+                   help="auto: each view matched to its --partners best views by the prior's co-visibility "
+                        "(every pair up to 8 views); all: every pair")
+    p.add_argument("--partners", type=int, default=6, help="views each view is matched to with --pairs auto")
     p.add_argument("--anchors", type=int, default=2048, help="BA anchors per view (n_BA)")
     p.add_argument("--saliency", default="harris", help="anchor saliency backend (harris, shi_tomasi, superpoint)")
     p.add_argument("--camera-model", default="SIMPLE_PINHOLE", choices=["SIMPLE_PINHOLE", "PINHOLE"])
@@ -54,12 +58,14 @@ def run(args: argparse.Namespace) -> int:
     config = SfMConfig(anchors=AnchorConfig(per_view=args.anchors, saliency=args.saliency),
                        ba=BAConfig(camera_model=args.camera_model, shared_camera=not args.per_view_cameras),
                        run_ba=not args.no_ba)
-    g = ground(scene.views, scene.prior, MatchConfig(matcher=args.matcher, second=args.second, sparse_init=args.sparse_init), config)
+    match = MatchConfig(matcher=args.matcher, second=args.second, sparse_init=args.sparse_init, pairs=args.pairs,
+                        partners=args.partners)
+    g = ground(scene.views, scene.prior, match, config)
     res, t_match = g.sfm, g.timings["time_matching_s"]
     total = t_match + g.timings["time_sfm_s"]  # matching + BA + DLT + guidance, like ``ggpt bench sfm``
     write_sfm(args.out, res, scene.views.names, scene.views.original_sizes, args.colmap_max_points,
               {"time_match_s": t_match, "time_sfm_s": g.timings["time_sfm_s"], "time_total_s": total,
-               "grounding_rounds": g.timings["grounding_rounds"]})
+               "grounding_rounds": g.timings["grounding_rounds"], "matched_pairs": g.timings["matched_pairs"]})
     log.info("ggpt sfm: %d points, BA %s, %.1f s (matching %.1f s); wrote %s", len(res.points),
              "accepted" if res.ba_converged else "not accepted (prior cameras kept)", total, t_match, args.out)
     return 0
