@@ -45,7 +45,9 @@ class MatchConfig:
     pairs: str = "auto"  # "auto": each view to its ``partners`` best views by prior co-visibility; "all"
     # k of "auto"; with N <= max(k + 1, all_pairs_up_to) views "auto" matches every pair. Dev
     # indoor-16 scene 0 (refined AUC@5 / pose AUC@5 after BA / ordered pairs): all 62.5 / 99.0 / 240, k 8 61.9 / 99.0 / 156,
-    # k 6 61.5 / 99.2 / 116, k 4 60.1 / 99.3 / 80; dev outdoor-16 scene 0: all 19.8 / 99.2 / 236, k 6 18.4 / 99.0 / 118
+    # k 6 61.5 / 99.2 / 116, k 4 60.1 / 99.3 / 80; dev outdoor-16 scene 0: all 19.8 / 99.2 / 236, k 6 18.4 / 99.0 / 118;
+    # scene 1: all 27.1 / 95.2 / 240, k 8 26.2 / 95.0 / 154, k 6 24.8 / 96.3 / 120 (outdoor loses more: the nearest
+    # partners are short baselines, and far facades need wide ones to pass the 3 degree angle filter)
     partners: int = 6
     all_pairs_up_to: int = 8
     workers: int = 0  # pairs matched at once on threads; 0: torch's thread count (set by the command)
