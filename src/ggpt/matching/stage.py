@@ -93,13 +93,12 @@ def match_views(views: Views, prior: Prior | None, config: MatchConfig | None = 
     result, weighted = _match_pairs(views, prior, selection.pairs, names, config)
     result.selection = selection
     if weighted is not False:
-        result = _consistency_weighting(result, weighted, config)
-        result.selection = selection
+        _consistency_weighting(result, weighted, config)
     return result
 
 
-def _consistency_weighting(m: Matches, weighted, config: MatchConfig) -> Matches:
-    """C <- C * exp(-E^2 / 2 sigma^2) where ``weighted``; sigma by third-view support (``MatchConfig``).
+def _consistency_weighting(m: Matches, weighted, config: MatchConfig) -> None:
+    """C <- C * exp(-E^2 / 2 sigma^2) where ``weighted``, in place; sigma by third-view support (``MatchConfig``).
 
     ``weighted`` is True (everywhere) or a (P, H, W) bool.
     """
@@ -107,7 +106,7 @@ def _consistency_weighting(m: Matches, weighted, config: MatchConfig) -> Matches
         support = None
     else:
         support = transitive_support(m, config.support_px, config.support_views)
-    certainty = m.certainty  # in place: the stage owns these maps
+    certainty = m.certainty  # the stage owns these maps
     for p in range(len(m.pairs)):
         if support is None:
             sigma = torch.full_like(m.cycle_error[p], config.cycle_sigma_pair_px)
@@ -116,7 +115,6 @@ def _consistency_weighting(m: Matches, weighted, config: MatchConfig) -> Matches
         factor = torch.exp(-0.5 * (m.cycle_error[p] / sigma) ** 2)
         certainty[p] = certainty[p] * factor if weighted is True else torch.where(
             weighted[p], certainty[p] * factor, certainty[p])
-    return Matches(m.pairs, m.warp, certainty, m.cycle_error, m.num_views)
 
 
 def _match_pairs(views: Views, prior: Prior | None, pairs: Tensor, names: list[str], config: MatchConfig):
