@@ -103,9 +103,10 @@ def transitive_support(matches, tol_px: float = 1.5, max_views: int = 6, cycle_p
         legs = torch.cat([warp[second_leg].permute(0, 3, 1, 2),
                           torch.where(consistent[second_leg], cycle_err[second_leg], 1e3)[:, None]], dim=1)
         # T[j, k] and its cycle error looked up at T[i, j](u), all third views j in one call
-        at = warp[first][:, v, u][:, None]  # (J, 1, K, 2)
+        jj, vv, uu = first[:, None], v[None], u[None]  # gathered at (v, u) directly: no copies of whole maps
+        at = warp[jj, vv, uu][:, None]  # (J, 1, K, 2)
         second, inside = _sample_channels_first(legs, at)  # (J, 3, 1, K), (J, 1, K)
-        ok = inside[:, 0] & consistent[first][:, v, u] & (second[:, 2, 0] < cycle_px)
+        ok = inside[:, 0] & consistent[jj, vv, uu] & (second[:, 2, 0] < cycle_px)
         close = (second[:, :2, 0] - warp[p, v, u].T[None]).square().sum(dim=1) < tol_px * tol_px
         support[p, v, u] = (ok & close).any(dim=0)
     return support
