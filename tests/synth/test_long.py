@@ -125,6 +125,10 @@ def test_long_seeds_are_their_own_stream(tmp_path):
     others |= {job_seed(j) for j in benchmark_jobs(tmp_path, 32, None, ("ring", "realistic"), split="dev")}
     assert not long_seeds & others
     assert not long_seeds & {hash_seed("train", i) for i in range(10000)}
+    dev = benchmark_jobs(tmp_path, 32, None, split="long-dev")  # walks to tune on: a stream of their own
+    assert all(j.split == "long-dev" and j.prefixes for j in dev)
+    dev_seeds = {job_seed(j) for j in dev}
+    assert len(dev_seeds) == 64 and not dev_seeds & (long_seeds | others)
 
 
 def test_merge_calibration_keeps_other_splits_in_order():

@@ -37,7 +37,9 @@ EXTRA_FAMILIES = ("ring", "realistic")  # evaluation splits of their own, withou
 METRICS = ("auc5", "auc10", "pose_auc5")
 STREAMS = ("bench", "dev")  # seed streams: the evaluation splits, and a disjoint one to tune on
 LONG = "long"  # the walk-through split (its own seed stream)
-SPLITS = STREAMS + EXTRA_FAMILIES + (LONG,)
+LONG_DEV = "long-dev"  # walk-throughs from another seed stream, to tune pair selection on
+LONGS = (LONG, LONG_DEV)
+SPLITS = STREAMS + EXTRA_FAMILIES + LONGS
 
 
 @dataclass(frozen=True)
@@ -112,7 +114,7 @@ def run_long_job(job: Job) -> list[tuple[Job, dict]]:
     for n, root in roots.items():
         seq = prefix(long.sequence, n)
         scores = _score(seq.scene.gt, seq.priors)
-        meta = {"split": LONG, "prefix_of": f"{full.parent.name}/{full.name}", "views": n,
+        meta = {"split": job.split, "prefix_of": f"{full.parent.name}/{full.name}", "views": n,
                 "walk": overlap_stats(long.walk.overlap[:n, :n]), "walk_length_m": float(long.walk.arc[n - 1]),
                 "world": long.world.meta["layout"], "seconds": long.seconds, "scores": scores,
                 "profiles_version": version}
@@ -184,12 +186,12 @@ def split_families(split: str, families: tuple[str, ...] | None = None) -> tuple
     ``bench`` and ``dev`` take any."""
     if split not in SPLITS:
         raise ValueError(f"benchmark split {split!r} is not one of {SPLITS}")
-    if split == LONG:
+    if split in LONGS:
         from ggpt.synth.long import LONG_FAMILIES
 
         families = LONG_FAMILIES if families is None else tuple(families)
         if not set(families) <= set(LONG_FAMILIES):
-            raise ValidationError(f"benchmark split 'long' has the families {LONG_FAMILIES}, not {families}")
+            raise ValidationError(f"benchmark split {split!r} has the families {LONG_FAMILIES}, not {families}")
         return families
     if split in EXTRA_FAMILIES:
         if families is not None and tuple(families) != (split,):
@@ -216,9 +218,9 @@ def benchmark_jobs(out: Path, sequences: int, hololens: Path | None, families=No
     rendering ``max(view_counts)`` views and writing every count as a prefix (no hololens windows).
     """
     families = split_families(split, families)
-    if split == LONG:
+    if split in LONGS:
         n, counts = max(view_counts), tuple(sorted(set(view_counts)))
-        return [Job(f, n, i, str(out / f"{f}-{n}" / f"{i:04d}"), split=LONG, prefixes=counts)
+        return [Job(f, n, i, str(out / f"{f}-{n}" / f"{i:04d}"), split=split, prefixes=counts)
                 for f in families for i in range(sequences)]
     stream = "dev" if split == "dev" else "bench"
     jobs = [Job(f, n, i, str(out / f"{f}-{n}" / f"{i:04d}"), split=stream) for n in sorted(view_counts, reverse=True)

@@ -29,10 +29,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hololens", type=Path, default=HOLOLENS, help="real RGB-D sequence for the hololens-N splits")
     p.add_argument("--no-hololens", action="store_true", help="skip the real-image splits")
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--split", choices=["bench", "dev", "ring", "realistic", "long"], default="bench",
+    p.add_argument("--split", choices=["bench", "dev", "ring", "realistic", "long", "long-dev"], default="bench",
                    help="'ring' / 'realistic': the object-ring and the photometric evaluation splits (no hololens); "
                         "'dev' draws disjoint seeds: a set to tune thresholds on, never the evaluation splits; "
-                        "'long' (only when asked): indoor and outdoor walk-through sequences for scaling")
+                        "'long' (only when asked): indoor and outdoor walk-through sequences for scaling; "
+                        "'long-dev': walks from the dev seed stream, to tune pair selection on")
     p.set_defaults(func=run_benchmark)
 
     p = ss.add_parser("train", help="write training windows (indoor and object, 4 to 16 views, every prior profile) "
@@ -73,11 +74,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run_benchmark(args: argparse.Namespace) -> int:
-    from ggpt.synth.bench import (LONG, STREAMS, VIEW_COUNTS, benchmark_jobs, calibration, calibration_stem,
+    from ggpt.synth.bench import (LONGS, STREAMS, VIEW_COUNTS, benchmark_jobs, calibration, calibration_stem,
                                   calibration_table, merge_calibration, run_jobs, split_families)
     from ggpt.synth.long import LONG_VIEWS
 
-    long = args.split == LONG
+    long = args.split in LONGS
     sequences = 32 if args.full else args.sequences if args.sequences is not None else 1 if long else 8
     views = tuple(args.views) if args.views is not None else LONG_VIEWS if long else VIEW_COUNTS
     families = split_families(args.split, None if args.families is None else tuple(args.families))
