@@ -1,6 +1,6 @@
 import torch
 
-from ggpt.matching.pairs import components, covisibility, score_stride, select_pairs
+from ggpt.matching.pairs import components, covisibility, greedy_partners, score_stride, select_pairs, triangulable
 
 
 def _plane_prior(xs, width=32, height=24, f=30.0, depth_noise=None):
@@ -73,7 +73,7 @@ def test_a_walk_keeps_neighbours_and_stays_connected():
 def test_two_groups_are_bridged_and_non_overlapping_views_are_isolated():
     # two tight groups (1.5-3 px apart) with 15 px between 2 and 3 and one camera far away
     xs = [0.0, 0.05, 0.1, 0.6, 0.65, 0.7, 50.0]
-    sel = select_pairs(_plane_prior(xs), 7, "auto", partners=2, all_up_to=0)
+    sel = select_pairs(_plane_prior(xs), 7, "auto", partners=2, all_up_to=0, rank="overlap")
     chosen = {tuple(p) for p in sel.pairs.tolist()}
     assert len(sel.bridges) == 1 and (2, 3) in chosen and (3, 2) in chosen
     assert sel.isolated == [6]
@@ -101,3 +101,86 @@ def test_up_to_eight_views_every_overlapping_pair_is_matched():
     sel = select_pairs(prior, 8, "auto", partners=2)
     assert sel.all_pairs and len(sel.pairs) == 56
     assert not select_pairs(prior, 8, "auto", partners=2, all_up_to=7).all_pairs
+
+
+def _wide_slow(prior, stride, tol, min_deg):
+    """Per sampled point of view i and view k: agrees with k's depth and the rays meet at >= min_deg."""
+    import math
+
+    n, h, w, _ = prior.points.shape
+    E, K = prior.cameras.extrinsics.double(), prior.cameras.intrinsics.double()
+    pts = prior.points.double()
+    C = [-(E[k, :3, :3].T @ E[k, :3, 3]) for k in range(n)]
+    depth = torch.stack([(pts[k].reshape(-1, 3) @ E[k, :3, :3].T + E[k, :3, 3])[:, 2].reshape(h, w) for k in range(n)])
+    out = []
+    for i in range(n):
+        samples = pts[i, ::stride, ::stride].reshape(-1, 3)
+        m = torch.zeros(n, len(samples), dtype=torch.bool)
+        for k in range(n):
+            for j, X in enumerate(samples):
+                c = E[k, :3, :3] @ X + E[k, :3, 3]
+                x, y = (K[k, 0, 0] * c[0] + K[k, 0, 2] * c[2]) / c[2], (K[k, 1, 1] * c[1] + K[k, 1, 2] * c[2]) / c[2]
+                if k == i or not (c[2] > 0 and -0.5 <= x <= w - 0.5 and -0.5 <= y <= h - 0.5):
+                    continue
+                d = depth[k, min(max(round(float(y)), 0), h - 1), min(max(round(float(x)), 0), w - 1)]
+                a, b = X - C[i], X - C[k]
+                angle = math.degrees(math.acos(max(-1.0, min(1.0, float(a @ b / (a.norm() * b.norm()))))))
+                m[k, j] = bool(abs(c[2] - d) <= tol * abs(d)) and angle >= min_deg
+        out.append(m)
+    return out
+
+
+def test_triangulable_pixels_match_a_per_point_twin():
+    g = torch.Generator().manual_seed(1)
+    depth = 1.0 + 0.4 * torch.rand(4, 12, 16, generator=g)
+    prior = _plane_prior([0.0, 0.03, 0.1, 0.4], width=16, height=12, f=15.0, depth_noise=depth)
+    vis, agree, wide = triangulable(prior, 2, depth_tol=0.15, min_angle_deg=3.0)
+    slow = _wide_slow(prior, 2, 0.15, 3.0)
+    assert all(torch.equal(a, b) for a, b in zip(wide, slow))
+    assert torch.allclose(agree, covisibility(prior, 2)[1])
+    assert not wide[0][1].any() or wide[0][1].sum() < wide[0][2].sum()  # 0.03 apart at depth 1-1.4: < 3 deg mostly
+    assert wide[0][2].any()
+
+
+def _greedy_slow(wide, overlap, partners, depth):
+    """Greedy coverage spelt out: try every free view, count its new pixels one by one."""
+    n, m = wide.shape
+    count, picked = [0] * m, []
+    free = [bool(overlap[k] > 0) for k in range(n)]
+    while len(picked) < partners and any(free):
+        best, best_k = -1, None
+        for k in range(n):
+            if not free[k]:
+                continue
+            gain = sum(1 for j in range(m) if wide[k, j] and count[j] < depth)
+            if gain > best or (gain == best and overlap[k] > overlap[best_k]):
+                best, best_k = gain, k
+        if best == 0:  # nothing adds coverage: the most overlapping free view
+            best_k = max((k for k in range(n) if free[k]), key=lambda k: float(overlap[k]))
+        picked.append(best_k)
+        free[best_k] = False
+        for j in range(m):
+            count[j] += int(wide[best_k, j])
+    return picked
+
+
+def test_greedy_partners_matches_the_slow_twin():
+    g = torch.Generator().manual_seed(3)
+    for trial in range(20):
+        n, m = 9, 40
+        wide = torch.rand(n, m, generator=g) < torch.rand(n, 1, generator=g) * 0.6
+        overlap = torch.rand(n, generator=g) - 0.2  # some views are no candidates
+        wide[overlap <= 0] = False
+        for partners, depth in ((3, 1), (4, 2), (9, 2)):
+            assert greedy_partners(wide, overlap, partners, depth) == _greedy_slow(wide, overlap, partners, depth)
+
+
+def test_coverage_prefers_partners_that_triangulate():
+    # a far plane (z = 1) and steps of 0.02: neighbours meet at 1.1 deg, 3 steps apart at 3.4 deg
+    xs = [0.02 * j for j in range(14)]
+    prior = _plane_prior(xs, f=200.0, width=64, height=48)
+    near = select_pairs(prior, 14, "auto", partners=2, all_up_to=0, rank="overlap")
+    wide = select_pairs(prior, 14, "auto", partners=2, all_up_to=0, rank="coverage")
+    gap = lambda sel: min(abs(i - k) for i, k in sel.pairs.tolist() if i == 6)  # noqa: E731
+    assert gap(near) == 1 and gap(wide) >= 3
+    assert len(set(components(_adjacency(wide.pairs, 14)))) == 1

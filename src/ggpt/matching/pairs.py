@@ -3,9 +3,23 @@
 Matching every ordered pair costs N (N - 1) dense flows; along a walk-through most of those pairs
 see nothing in common. The prior already says which views overlap: project view i's points into
 view k and count how many land inside its image, in front of it, at a depth that agrees with
-view k's own prior depth there (not hidden behind a wall). Each view keeps its ``partners``
-best-scoring views; the union of those choices (both directions of every chosen pair, since the
-cycle check of i -> k needs k -> i) is matched. If that graph falls apart into pieces, the best
+view k's own prior depth there (not hidden behind a wall). Each view keeps ``partners``
+views; the union of those choices (both directions of every chosen pair, since the cycle check of
+i -> k needs k -> i) is matched.
+
+Which partners: a match only becomes X_s where its rays meet at 3 degrees or more (the DLT
+filter), so the nearest views (short baselines: along an outdoor walk far facades meet at well
+under a degree) overlap most but triangulate least. ``rank="coverage"`` picks a view's partners
+greedily: each next partner is the candidate that makes the most of the view's sampled pixels
+*triangulable* (seen and depth-consistent in the partner, rays at least ``min_angle_deg`` apart)
+by a first or second partner (``cover_depth``); once no candidate adds any, the rest go by
+overlap. ``rank="overlap"`` (the default) takes the most-overlapping views. The dev split did not
+favour coverage: refined AUC@5 against all pairs, k = 6, on the four dev walks (``--split
+long-dev``, 16 views) overlap +4.4 / +0.2 / -0.9 / -1.3 (mean +0.6), coverage +2.7 / -1.2 / -3.9
+/ +2.6 (mean +0.1, with 6-15 % more pairs); on dev outdoor-16 and indoor-16 scenes 0-1 overlap
+-1.4 / -2.3 / -1.1 / +0.2, coverage -2.1 / -0.8 / -0.6 / -0.4. Wider partners triangulate more
+of what they match but match less, and X_s came out smaller (0.72 against 0.89 M points on dev
+walk indoor 0). If that graph falls apart into pieces, the best
 pair between two pieces is added until it is connected or no overlapping pair is left (views
 that overlap nothing are reported by the SfM stage, as before).
 
@@ -77,10 +91,29 @@ def covisibility(prior: Prior, stride: int = 1, depth_tol: float = 0.15) -> tupl
         visible (N, N): share of view i's sampled pixels inside view k's image and in front of it;
         agree (N, N): the share that also agrees with view k's depth. Both 0 on the diagonal.
     """
+    visible, agree, _ = _covisibility(prior, stride, depth_tol, None)
+    return visible, agree
+
+
+def triangulable(prior: Prior, stride: int = 1, depth_tol: float = 0.15,
+                 min_angle_deg: float = 3.0) -> tuple[Tensor, Tensor, list[Tensor]]:
+    """``covisibility`` plus, per view i, which sampled pixels each other view could triangulate.
+
+    Returns:
+        visible, agree (N, N) as ``covisibility``; wide: N masks (N, M) bool, M the sampled pixels
+        of view i: the point agrees with view k (as counted in ``agree``) and the rays from the
+        two camera centres meet at it at ``min_angle_deg`` or more (False on k = i).
+    """
+    return _covisibility(prior, stride, depth_tol, min_angle_deg)
+
+
+def _covisibility(prior: Prior, stride: int, depth_tol: float, min_angle_deg: float | None):
     n, h, w, _ = prior.points.shape
     ext, K = prior.cameras.extrinsics, prior.cameras.intrinsics
     depth = world_to_camera(prior.points.reshape(n, -1, 3), ext)[..., 2].reshape(n, h, w)
-    visible, agree = torch.zeros(n, n), torch.zeros(n, n)
+    centres = prior.cameras.centers
+    visible, agree, wide = torch.zeros(n, n), torch.zeros(n, n), []
+    cos_max = math.cos(math.radians(min_angle_deg)) if min_angle_deg is not None else 0.0
     for i in range(n):
         pts = prior.points[i, ::stride, ::stride].reshape(1, -1, 3)
         pix, z = project(pts.expand(n, -1, -1), ext, K)  # (N, M, 2), (N, M)
@@ -90,11 +123,16 @@ def covisibility(prior: Prior, stride: int = 1, depth_tol: float = 0.15) -> tupl
         v = y.round().long().clamp(0, h - 1)
         d = depth[torch.arange(n)[:, None], v, u]  # (N, M) view k's own depth where the point lands
         ok = inside & ((z - d).abs() <= depth_tol * d.abs())
+        ok[i] = False
         visible[i] = inside.float().mean(1)
         agree[i] = ok.float().mean(1)
+        if min_angle_deg is not None:
+            rays = torch.nn.functional.normalize(pts[0][None] - centres[:, None], dim=-1)  # (N, M, 3)
+            cos = (rays * rays[i][None]).sum(-1)
+            wide.append(ok & (cos <= cos_max))
     visible.fill_diagonal_(0.0)
     agree.fill_diagonal_(0.0)
-    return visible, agree
+    return visible, agree, wide
 
 
 def all_ordered_pairs(n: int) -> Tensor:
@@ -103,7 +141,8 @@ def all_ordered_pairs(n: int) -> Tensor:
 
 
 def select_pairs(prior: Prior | None, num_views: int, mode: str = "auto", partners: int = 6,
-                 min_overlap: float = 0.05, all_up_to: int = 8) -> PairSelection:
+                 min_overlap: float = 0.05, all_up_to: int = 8, rank: str = "overlap",
+                 min_angle_deg: float = 3.0, cover_depth: int = 2) -> PairSelection:
     """The ordered pairs ``match_views`` matches.
 
     Candidates are the pairs where each view's prior points land in the other's image for at
@@ -111,10 +150,13 @@ def select_pairs(prior: Prior | None, num_views: int, mode: str = "auto", partne
     anyway). ``mode`` "all", N <= ``partners`` + 1 or N <= ``all_up_to`` keeps every candidate
     (at 8 views selection would save a few of 56 pairs, and the 4- and 8-view splits keep the
     numbers they were measured with); "auto" keeps each view's ``partners`` best candidates by
-    ``covisibility`` agreement and connects the graph. Without a prior every ordered pair is matched.
+    ``covisibility`` agreement (``rank="overlap"``) or by triangulable coverage (``rank="coverage"``,
+    the module docstring) and connects the graph. Without a prior every ordered pair is matched.
     """
     if mode not in ("auto", "all"):
         raise ValueError(f"pair selection: expected 'auto' or 'all', got {mode!r}")
+    if rank not in ("coverage", "overlap"):
+        raise ValueError(f"pair selection: rank expected 'coverage' or 'overlap', got {rank!r}")
     n = num_views
     if prior is None:
         nan = torch.full((n, n), float("nan"))
@@ -122,7 +164,11 @@ def select_pairs(prior: Prior | None, num_views: int, mode: str = "auto", partne
     _, h, w, _ = prior.points.shape
     everything = mode == "all" or n <= max(partners + 1, all_up_to)
     # every pixel where the min_overlap rule alone decides (the numbers of all pairs stay exact)
-    visible, agree = covisibility(prior, 1 if everything else score_stride(n, h, w))
+    coverage = rank == "coverage" and not everything
+    if coverage:
+        visible, agree, wide = triangulable(prior, score_stride(n, h, w), min_angle_deg=min_angle_deg)
+    else:
+        visible, agree = covisibility(prior, 1 if everything else score_stride(n, h, w))
     cand = (visible >= min_overlap) & (visible.T >= min_overlap)
     cand.fill_diagonal_(False)
     score = torch.minimum(agree, agree.T)
@@ -132,10 +178,14 @@ def select_pairs(prior: Prior | None, num_views: int, mode: str = "auto", partne
     else:
         ranked = torch.where(cand, score, torch.full_like(score, -1.0))
         chosen = torch.zeros(n, n, dtype=torch.bool)
-        top = ranked.topk(min(partners, n - 1), dim=1)
-        for i in range(n):
-            keep = top.indices[i][top.values[i] > 0]
-            chosen[i, keep] = True
+        if coverage:
+            for i in range(n):
+                chosen[i, greedy_partners(wide[i], ranked[i], partners, cover_depth)] = True
+        else:
+            top = ranked.topk(min(partners, n - 1), dim=1)
+            for i in range(n):
+                keep = top.indices[i][top.values[i] > 0]
+                chosen[i, keep] = True
         chosen = chosen | chosen.T
         bridges = _connect(chosen, cand, score)
     isolated = [i for i in range(n) if not bool(chosen[i].any())]
@@ -145,6 +195,35 @@ def select_pairs(prior: Prior | None, num_views: int, mode: str = "auto", partne
              "all candidates" if everything else f"{partners} partners a view",
              f", {len(bridges)} bridging pair(s) added" if bridges else "")
     return sel
+
+
+def greedy_partners(wide: Tensor, overlap: Tensor, partners: int, depth: int = 2) -> list[int]:
+    """One view's partners: greedy coverage of its triangulable pixels, then the most overlapping.
+
+    Args:
+        wide: (N, M) bool, which of the view's M sampled pixels each view could triangulate.
+        overlap: (N,) ranking score of each view, <= 0 for views that are not candidates.
+        partners: how many to pick (fewer when fewer views score > 0).
+        depth: a pixel stops counting once this many chosen partners can triangulate it.
+    Returns:
+        the chosen views in the order they were picked.
+    """
+    count = torch.zeros(wide.shape[1], dtype=torch.long)
+    free = overlap > 0
+    picked: list[int] = []
+    while len(picked) < partners and bool(free.any()):
+        gain = (wide & (count < depth)[None]).sum(1)  # (N,) pixels a view would newly cover
+        gain = torch.where(free, gain, torch.full_like(gain, -1))
+        best = int(gain.max())
+        if best > 0:  # the most new coverage; of those, the most overlapping
+            tied = gain == best
+            k = int(torch.where(tied, overlap, torch.full_like(overlap, -2.0)).argmax())
+        else:
+            k = int(torch.where(free, overlap, torch.full_like(overlap, -2.0)).argmax())
+        picked.append(k)
+        free[k] = False
+        count += wide[k].long()
+    return picked
 
 
 def components(adjacency: Tensor) -> list[int]:

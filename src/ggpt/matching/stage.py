@@ -50,6 +50,8 @@ class MatchConfig:
     # partners are short baselines, and far facades need wide ones to pass the 3 degree angle filter)
     partners: int = 6
     all_pairs_up_to: int = 8
+    pair_rank: str = "overlap"  # partners by "overlap" or by triangulable "coverage" (ggpt.matching.pairs)
+    cover_depth: int = 2
     workers: int = 0  # pairs matched at once on threads; 0: torch's thread count (set by the command)
     device: str = "cpu"  # for learned matchers
     cycle_sigma_px: float = 0.9
@@ -89,7 +91,7 @@ def match_views(views: Views, prior: Prior | None, config: MatchConfig | None = 
                               f"views {(len(views), views.height, views.width)}")
     names = [m for name in (config.matcher, config.second) if name for m in expand_matchers(name)]
     selection = select_pairs(prior, len(views), config.pairs, config.partners, config.min_overlap,
-                             config.all_pairs_up_to)
+                             config.all_pairs_up_to, config.pair_rank, cover_depth=config.cover_depth)
     result, weighted = _match_pairs(views, prior, selection.pairs, names, config)
     result.selection = selection
     if weighted is not False:
@@ -158,7 +160,12 @@ def _match_pairs(views: Views, prior: Prior | None, pairs: Tensor, names: list[s
         pab, pba = int(index[a, b]), int(index[b, a])
         for j, (fw, bw, e_ab, e_ba) in enumerate(results):
             for p, r, e in ((pab, fw, e_ab), (pba, bw, e_ba)):
-                take = e < cyc[p] if j else torch.ones_like(e, dtype=torch.bool)
+                if not j:  # the first matcher fills the pair
+                    warp[p], certainty[p], cyc[p] = r.warp, r.certainty, e
+                    if mixed:
+                        weighted[p] = flags[j]
+                    continue
+                take = e < cyc[p]
                 warp[p] = torch.where(take[..., None], r.warp, warp[p])
                 certainty[p] = torch.where(take, r.certainty, certainty[p])
                 cyc[p] = torch.where(take, e, cyc[p])

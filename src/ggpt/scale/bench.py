@@ -142,8 +142,11 @@ def _worker(spec_json: str) -> None:
             raise FileNotFoundError(f"bench scale: {spec['scene']} has no prior.npz")
     publish()
     views, prior = scene.views, scene.prior
-    match = MatchConfig(pairs="all" if spec["all_pairs"] else "auto", partners=spec["partners"]) \
-        if spec["partners"] else MatchConfig(pairs="all" if spec["all_pairs"] else "auto")
+    match = MatchConfig(pairs="all" if spec["all_pairs"] else "auto")
+    if spec.get("partners"):
+        match.partners = spec["partners"]
+    if spec.get("pair_rank"):
+        match.pair_rank = spec["pair_rank"]
     with meter.stage("grounding"):
         g = ground(views, prior, match, SfMConfig())
         sfm = g.sfm
@@ -185,7 +188,7 @@ def run_one(seq: Sequence, n: int, all_pairs: bool, args: argparse.Namespace) ->
     with tempfile.TemporaryDirectory() as tmp:
         scene = cut_scene(seq.root, n, Path(tmp) / f"{seq.family}-{n}")
         spec = {"scene": str(scene), "width": args.width, "all_pairs": all_pairs, "partners": args.partners,
-                "refine": args.refine, "checkpoint": args.checkpoint, "threads": args.threads}
+                "pair_rank": args.pair_rank, "refine": args.refine, "checkpoint": args.checkpoint, "threads": args.threads}
         code = "import sys; from ggpt.scale.bench import _worker; _worker(sys.argv[1])"
         try:
             proc = subprocess.run([sys.executable, "-c", code, json.dumps(spec)], capture_output=True, text=True,
@@ -309,6 +312,8 @@ def register_bench(sub) -> None:
     p.add_argument("--all-pairs-up-to", type=int, default=32,
                    help="exhaustive rows only up to this many views (50 views are 2450 pairs; default 32)")
     p.add_argument("--partners", type=int, default=0, help="k of pair selection (0: MatchConfig's default)")
+    p.add_argument("--pair-rank", choices=["coverage", "overlap"], default=None,
+                   help="how partners are ranked (default: MatchConfig's; ggpt.matching.pairs)")
     p.add_argument("--refine", default=PipelineConfig().refine, choices=METHODS, help="refiner (default: the pipeline's)")
     p.add_argument("--checkpoint", default=None, help="GGPT weights for --refine ggpt (default: the shipped ones)")
     p.add_argument("--width", type=int, default=518, help="working width")
