@@ -1,6 +1,6 @@
 import torch
 
-from ggpt.sfm.tracks import chain_tracks, matched_pixels, tracks_from_anchors, view_tracks
+from ggpt.sfm.tracks import Tracks, chain_tracks, matched_pixels, tracks_from_anchors, view_tracks
 from ggpt.types import Matches
 
 
@@ -118,3 +118,34 @@ def test_chained_tracks_agree_with_a_per_track_twin_and_stay_exact():
     full = truth[:, 3:][gained]
     err = (chained.pixels[:, 3:][gained] - full).norm(dim=-1)
     assert err.median() < 0.01 and err.max() < 0.25  # bilinear lookups mix two walls near a corner
+
+
+def test_dlt_tracks_reach_the_partners_partners_through_one_chained_hop():
+    from ggpt.sfm.masks import match_masks
+    from ggpt.sfm.pipeline import _chain_beyond
+    from ggpt.sfm.synthetic import box_room
+
+    room = box_room(5, 48, 36, spread=1.2)
+    dense = room.matches.dense()
+    keep = [(i, k) for i in range(5) for k in range(5) if i != k and {i, k} not in ({0, 3}, {0, 4})]
+    sel = Matches.from_dense(*dense[:3], torch.tensor(keep))  # a pair selection without 0 <-> 3, 0 <-> 4
+    _, m = match_masks(sel)
+    tr, local = view_tracks(sel, m, 0)
+    assert local == [0, 1, 2]
+    wide, cols = _chain_beyond(tr, local, sel, m, 1.5)
+    assert cols == [0, 1, 2, 3, 4] and torch.equal(wide.visible[:, :3], tr.visible)  # direct ones untouched
+    # the twin: the same tracks over all five views, chained with only views 3 and 4 open to new observations
+    full = Tracks(torch.full((len(tr), 5, 2), -1.0), torch.zeros(len(tr), 5, dtype=torch.bool), tr.anchor_view,
+                  tr.anchor_pixel)
+    full.pixels[:, :3], full.visible[:, :3] = tr.pixels, tr.visible
+    slow = chain_tracks(full, sel, m, 1, 1.5, targets=torch.tensor([False, False, False, True, True]))
+    assert torch.equal(wide.visible, slow.visible) and torch.equal(wide.pixels[wide.visible], slow.pixels[slow.visible])
+    gained = wide.visible[:, 3:].sum()
+    truth = dense[0][0, 3:, tr.anchor_pixel[:, 1], tr.anchor_pixel[:, 0]].permute(1, 0, 2)  # exact warps 0 -> 3, 4
+    err = (wide.pixels[:, 3:][wide.visible[:, 3:]] - truth[wide.visible[:, 3:]]).norm(dim=-1)
+    assert gained > 100 and err.median() < 0.01
+    # every pair matched: nothing to reach, the tracks come back as they were
+    _, m_all = match_masks(room.matches)
+    tr_all, local_all = view_tracks(room.matches, m_all, 0)
+    same, cols_all = _chain_beyond(tr_all, local_all, room.matches, m_all, 1.5)
+    assert same is tr_all and cols_all == local_all

@@ -5,7 +5,9 @@ see nothing in common. The prior already says which views overlap: project view 
 view k and count how many land inside its image, in front of it, at a depth that agrees with
 view k's own prior depth there (not hidden behind a wall). Each view keeps ``partners``
 views; the union of those choices (both directions of every chosen pair, since the cycle check of
-i -> k needs k -> i) is matched.
+i -> k needs k -> i) is matched. If that graph falls apart into pieces, the best pair between two
+pieces is added until it is connected or no overlapping pair is left (views that overlap nothing
+are reported by the SfM stage, as before).
 
 Which partners: a match only becomes X_s where its rays meet at 3 degrees or more (the DLT
 filter), so the nearest views (short baselines: along an outdoor walk far facades meet at well
@@ -14,14 +16,15 @@ greedily: each next partner is the candidate that makes the most of the view's s
 *triangulable* (seen and depth-consistent in the partner, rays at least ``min_angle_deg`` apart)
 by a first or second partner (``cover_depth``); once no candidate adds any, the rest go by
 overlap. ``rank="overlap"`` (the default) takes the most-overlapping views. The dev split did not
-favour coverage: refined AUC@5 against all pairs, k = 6, on the four dev walks (``--split
+favour coverage: refined AUC@5 against all pairs, k = 6, on the first four dev walks (``--split
 long-dev``, 16 views) overlap +4.4 / +0.2 / -0.9 / -1.3 (mean +0.6), coverage +2.7 / -1.2 / -3.9
 / +2.6 (mean +0.1, with 6-15 % more pairs); on dev outdoor-16 and indoor-16 scenes 0-1 overlap
 -1.4 / -2.3 / -1.1 / +0.2, coverage -2.1 / -0.8 / -0.6 / -0.4. Wider partners triangulate more
 of what they match but match less, and X_s came out smaller (0.72 against 0.89 M points on dev
-walk indoor 0). If that graph falls apart into pieces, the best
-pair between two pieces is added until it is connected or no overlapping pair is left (views
-that overlap nothing are reported by the SfM stage, as before).
+walk indoor 0). Nor did a mix (4 or 5 partners by overlap, the rest by coverage): -1.3 and -1.1
+against all pairs over eight dev walks, overlap -1.3, with 5-10 % more pairs. Part of what the wide
+baselines give comes back without matching them: the DLT tracks chain one hop further
+(``ggpt.sfm.pipeline._chain_beyond``).
 
 Cost: the score projects a pixel subsample (``stride``) of every view into every camera, about
 N^2 H W / stride^2 projections; when it selects pairs ``stride`` grows with N so that this stays
@@ -156,7 +159,7 @@ def select_pairs(prior: Prior | None, num_views: int, mode: str = "auto", partne
     if mode not in ("auto", "all"):
         raise ValueError(f"pair selection: expected 'auto' or 'all', got {mode!r}")
     if rank not in ("coverage", "overlap"):
-        raise ValueError(f"pair selection: rank expected 'coverage' or 'overlap', got {rank!r}")
+        raise ValueError(f"pair selection: rank expected 'overlap' or 'coverage', got {rank!r}")
     n = num_views
     if prior is None:
         nan = torch.full((n, n), float("nan"))
@@ -197,7 +200,8 @@ def select_pairs(prior: Prior | None, num_views: int, mode: str = "auto", partne
     return sel
 
 
-def greedy_partners(wide: Tensor, overlap: Tensor, partners: int, depth: int = 2) -> list[int]:
+def greedy_partners(wide: Tensor, overlap: Tensor, partners: int, depth: int = 2,
+                    first: list[int] | tuple[int, ...] = ()) -> list[int]:
     """One view's partners: greedy coverage of its triangulable pixels, then the most overlapping.
 
     Args:
@@ -205,12 +209,16 @@ def greedy_partners(wide: Tensor, overlap: Tensor, partners: int, depth: int = 2
         overlap: (N,) ranking score of each view, <= 0 for views that are not candidates.
         partners: how many to pick (fewer when fewer views score > 0).
         depth: a pixel stops counting once this many chosen partners can triangulate it.
+        first: partners chosen beforehand (counted, then the greedy picks the rest).
     Returns:
         the chosen views in the order they were picked.
     """
     count = torch.zeros(wide.shape[1], dtype=torch.long)
     free = overlap > 0
-    picked: list[int] = []
+    picked: list[int] = list(first)
+    for k in picked:
+        free[k] = False
+        count += wide[k].long()
     while len(picked) < partners and bool(free.any()):
         gain = (wide & (count < depth)[None]).sum(1)  # (N,) pixels a view would newly cover
         gain = torch.where(free, gain, torch.full_like(gain, -1))

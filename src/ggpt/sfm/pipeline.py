@@ -201,13 +201,35 @@ def _tracks(matches: Matches, mask: Tensor, view: Tensor, pixel: Tensor, config:
         else tracks
 
 
+def _chain_beyond(tr: Tracks, local: list[int], matches: Matches, mask: Tensor, agree_px: float):
+    """An anchor view's tracks extended by one chained hop to the views its partners were matched to
+    and it was not (``chain_tracks``).
+
+    Pair selection leaves out most wide baselines, and those are where far surfaces meet the 3 deg
+    angle filter; the hop brings them back without matching more pairs. Dev walks (``--split
+    long-dev``, 16 views, 6 partners): refined AUC@5 +0.6 on average over eight walks (-1.1 to +1.4).
+    """
+    extra = sorted({k for j in local[1:] for k in matches.outgoing(j)[0]} - set(local))
+    if not extra:
+        return tr, local
+    m, e = len(tr), len(extra)
+    pixels = torch.cat([tr.pixels, torch.full((m, e, 2), -1.0, dtype=tr.pixels.dtype)], 1)
+    visible = torch.cat([tr.visible, torch.zeros(m, e, dtype=torch.bool)], 1)
+    targets = torch.cat([torch.zeros(len(local), dtype=torch.bool), torch.ones(e, dtype=torch.bool)])
+    wide = local + extra
+    out = chain_tracks(Tracks(pixels, visible, tr.anchor_view, tr.anchor_pixel), matches, mask, 1, agree_px,
+                       views=wide, targets=targets)
+    return out, wide
+
+
 def triangulate_views(views: Views, matches: Matches, m_dlt: Tensor, included: list[int], cameras: Cameras,
                       config: DLTConfig = DLTConfig()) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
     """Triangulate the tracks anchored at every M_DLT pixel of the included views and filter them.
 
-    Each anchor view is one batch over the views it was matched to (``view_tracks``), so the
-    work per track grows with its number of partners, not with N; memory peaks at one view's
-    tracks (H W (L 9 + 24) bytes for L partners) plus the kept points.
+    Each anchor view is one batch over the views it was matched to (``view_tracks``) and, after a
+    pair selection, the views those were matched to (``_chain_beyond``), so the work per track
+    grows with its number of partners, not with N; memory peaks at one view's tracks (H W (L 33 +
+    24) bytes for L views reached, the chaining's sums included) plus the kept points.
 
     Returns:
         points (M, 3), colors (M, 3), obs_point (K,), obs_view (K,), obs_pixel (K, 2).
@@ -216,8 +238,11 @@ def triangulate_views(views: Views, matches: Matches, m_dlt: Tensor, included: l
     offset = 0
     keep_views = torch.zeros(len(views), dtype=torch.bool)
     keep_views[included] = True
+    selected = matches.selection is not None and not getattr(matches.selection, "all_pairs", True)
     for i in included if len(included) >= 2 else []:
         tr, local = view_tracks(matches, m_dlt, i)
+        if config.chain and selected:  # every candidate pair matched (up to 8 views): the tracks as they were
+            tr, local = _chain_beyond(tr, local, matches, m_dlt, config.chain_agree_px)
         inc = keep_views[local]
         tr = Tracks(tr.pixels, tr.visible & inc[None], tr.anchor_view, tr.anchor_pixel)
         cams = cameras.subset(local)

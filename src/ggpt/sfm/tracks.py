@@ -112,7 +112,8 @@ def view_tracks(matches: Matches, mask: Tensor, view: int) -> tuple[Tracks, list
     return Tracks(pixels, visible, torch.zeros(m, dtype=torch.long), pix), local
 
 
-def chain_tracks(tracks: Tracks, matches: Matches, mask: Tensor, hops: int = 1, agree_px: float = 1.5) -> Tracks:
+def chain_tracks(tracks: Tracks, matches: Matches, mask: Tensor, hops: int = 1, agree_px: float = 1.5,
+                 views: list[int] | None = None, targets: Tensor | None = None) -> Tracks:
     """Extend tracks to the views they reach through the views they are already seen in.
 
     A track seen at p_k in view k is proposed at T[k, l](p_k) (bilinear) in every view l it is not
@@ -122,25 +123,33 @@ def chain_tracks(tracks: Tracks, matches: Matches, mask: Tensor, hops: int = 1, 
     observations are never replaced. ``hops`` rounds reach views further along the chain.
 
     Args:
-        tracks: M tracks over N views.
+        tracks: M tracks over N views, or over the views ``views`` (their global indices, one per
+            column), so that a track costs its L columns and not N.
         matches: the matched pairs; mask: (P, H, W) bool, the trusted matches.
+        targets: (L,) bool, the columns that may gain observations (default all).
     Returns:
         Tracks with the same anchors and more observations.
     """
     from ggpt.matching.cycle import sample_bilinear
 
     n, h, w = matches.num_views, matches.height, matches.width
+    views = list(range(n)) if views is None else list(views)
+    column = [-1] * n
+    for c, k in enumerate(views):
+        column[k] = c
+    allowed = [True] * len(views) if targets is None else targets.tolist()
     pixels, visible = tracks.pixels.clone(), tracks.visible.clone()
     for _ in range(hops):
         total = torch.zeros_like(pixels, dtype=torch.float64)
         square = torch.zeros(pixels.shape[:2], dtype=torch.float64)
         count = torch.zeros(pixels.shape[:2], dtype=torch.long)
-        for k in range(n):
-            rows = torch.nonzero(visible[:, k], as_tuple=True)[0]
-            ls, ps = matches.outgoing(k)
+        for kc, k in enumerate(views):
+            rows = torch.nonzero(visible[:, kc], as_tuple=True)[0]
+            onward = [(column[l], p) for l, p in zip(*matches.outgoing(k)) if column[l] >= 0 and allowed[column[l]]]
+            ls, ps = [c for c, _ in onward], [p for _, p in onward]
             if len(rows) == 0 or not ls:
                 continue
-            p = pixels[rows, k]
+            p = pixels[rows, kc]
             u = p[:, 0].round().long().clamp(0, w - 1)
             v = p[:, 1].round().long().clamp(0, h - 1)
             ok = mask[torch.tensor(ps)[:, None], v[None], u[None]].T & ~visible[rows][:, ls]  # (m, L): trusted

@@ -38,6 +38,10 @@ class DLTConfig:
     min_angle_deg: float = 3.0  # drop points whose largest pairwise triangulation angle is below this
     max_epipolar_px: float = 4.0  # drop tracks with an observation this far from the anchor's epipolar line
     chunk_size: int = 1 << 13  # tracks per batch (bounds memory and stays in cache; see triangulate_dlt)
+    # with pair selection an anchor view's tracks also reach its partners' partners (one chained hop,
+    # proposals agreeing to chain_agree_px), for the wider baselines the selection left out
+    chain: bool = True
+    chain_agree_px: float = 1.5
 
 
 def decompose_projection(proj: Tensor) -> tuple[Tensor, Tensor]:
