@@ -142,11 +142,11 @@ def test_triangulable_pixels_match_a_per_point_twin():
     assert wide[0][2].any()
 
 
-def _greedy_slow(wide, overlap, partners, depth, first=()):
+def _greedy_slow(wide, overlap, partners, depth):
     """Greedy coverage spelt out: try every free view, count its new pixels one by one."""
     n, m = wide.shape
-    count, picked = [sum(int(wide[k, j]) for k in first) for j in range(m)], list(first)
-    free = [bool(overlap[k] > 0) and k not in first for k in range(n)]
+    count, picked = [0] * m, []
+    free = [bool(overlap[k] > 0) for k in range(n)]
     while len(picked) < partners and any(free):
         best, best_k = -1, None
         for k in range(n):
@@ -173,8 +173,6 @@ def test_greedy_partners_matches_the_slow_twin():
         wide[overlap <= 0] = False
         for partners, depth in ((3, 1), (4, 2), (9, 2)):
             assert greedy_partners(wide, overlap, partners, depth) == _greedy_slow(wide, overlap, partners, depth)
-        first = [int(k) for k in torch.nonzero(overlap > 0)[:2, 0]]
-        assert greedy_partners(wide, overlap, 5, 2, first) == _greedy_slow(wide, overlap, 5, 2, first)
 
 
 def test_coverage_prefers_partners_that_triangulate():

@@ -200,8 +200,7 @@ def select_pairs(prior: Prior | None, num_views: int, mode: str = "auto", partne
     return sel
 
 
-def greedy_partners(wide: Tensor, overlap: Tensor, partners: int, depth: int = 2,
-                    first: list[int] | tuple[int, ...] = ()) -> list[int]:
+def greedy_partners(wide: Tensor, overlap: Tensor, partners: int, depth: int = 2) -> list[int]:
     """One view's partners: greedy coverage of its triangulable pixels, then the most overlapping.
 
     Args:
@@ -209,16 +208,12 @@ def greedy_partners(wide: Tensor, overlap: Tensor, partners: int, depth: int = 2
         overlap: (N,) ranking score of each view, <= 0 for views that are not candidates.
         partners: how many to pick (fewer when fewer views score > 0).
         depth: a pixel stops counting once this many chosen partners can triangulate it.
-        first: partners chosen beforehand (counted, then the greedy picks the rest).
     Returns:
         the chosen views in the order they were picked.
     """
     count = torch.zeros(wide.shape[1], dtype=torch.long)
     free = overlap > 0
-    picked: list[int] = list(first)
-    for k in picked:
-        free[k] = False
-        count += wide[k].long()
+    picked: list[int] = []
     while len(picked) < partners and bool(free.any()):
         gain = (wide & (count < depth)[None]).sum(1)  # (N,) pixels a view would newly cover
         gain = torch.where(free, gain, torch.full_like(gain, -1))

@@ -187,9 +187,14 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
     return ba.cameras, {**report, "ba_decision": "accepted", "ba_reason": reason}
 
 
+def _was_selected(matches: Matches) -> bool:
+    """Whether a pair selection left candidate pairs unmatched (more than ``all_pairs_up_to`` views)."""
+    return matches.selection is not None and not getattr(matches.selection, "all_pairs", True)
+
+
 def _unordered(matches: Matches, views: list[int]) -> list[tuple[int, int]] | None:
     """The matched pairs (a, b), a < b, of ``views``; None (every pair) when no pair selection happened."""
-    if matches.selection is None or getattr(matches.selection, "all_pairs", True):
+    if not _was_selected(matches):
         return None
     keep = set(views)
     return sorted({(min(i, k), max(i, k)) for i, k in matches.pairs.tolist() if i in keep and k in keep})
@@ -238,7 +243,7 @@ def triangulate_views(views: Views, matches: Matches, m_dlt: Tensor, included: l
     offset = 0
     keep_views = torch.zeros(len(views), dtype=torch.bool)
     keep_views[included] = True
-    selected = matches.selection is not None and not getattr(matches.selection, "all_pairs", True)
+    selected = _was_selected(matches)
     for i in included if len(included) >= 2 else []:
         tr, local = view_tracks(matches, m_dlt, i)
         if config.chain and selected:  # every candidate pair matched (up to 8 views): the tracks as they were
