@@ -212,8 +212,63 @@ def test_a_large_turn_is_accepted_only_when_independent_sparse_matches_confirm_i
                               evidence=lazy)
     assert not ok and "not confirmed" not in reason  # beyond what any evidence may confirm
     assert len(calls) == 2
-    assert accept_ba(heldout, perturb_cameras(truth, rot_deg=1.0, trans=0.05), truth, views, evidence=lazy)[0]
-    assert len(calls) == 2  # inside the trust region the evidence is never computed
+    near = perturb_cameras(truth, rot_deg=1.0, trans=0.05)
+    assert accept_ba(heldout, near, truth, views, AcceptanceConfig(veto_by_sparse=False), evidence=lazy)[0]
+    assert len(calls) == 2  # inside the trust region, without the veto, the evidence is never computed
+    assert accept_ba(heldout, near, truth, views, evidence=lazy)[0]
+    assert len(calls) == 3  # the veto reads it once
+
+
+def _slow_view_epipolar(evidence, cameras, views):
+    """Per view, every match of every pair it is in, one at a time; the median by sorting."""
+    from ggpt.sfm.triangulation import fundamental_matrices
+
+    F = fundamental_matrices(cameras)
+    out = {}
+    for v in views:
+        d = []
+        for (a, b), (pa, pb) in evidence.pairs.items():
+            if v in (a, b) and a in views and b in views:
+                d += list(_slow_symmetric_epipolar(pa, pb, F[a, b]))
+        if d:
+            d = sorted(d)
+            out[v] = (d[(len(d) - 1) // 2], len(d))  # torch's median: the lower of the two middle values
+    return out
+
+
+def test_view_epipolar_matches_the_slow_twin():
+    from ggpt.sfm.acceptance import view_epipolar
+
+    cams = box_cameras(4, 96, 72)
+    ev = _evidence(cams, [0, 1, 2, 3], num=41)
+    off = perturb_cameras(cams, rot_deg=1.5, trans=0.02)
+    fast, slow = view_epipolar(ev, off, [0, 1, 3]), _slow_view_epipolar(ev, off, [0, 1, 3])
+    assert sorted(fast) == sorted(slow) == [0, 1, 3]
+    for v in slow:
+        assert fast[v][1] == slow[v][1]
+        np.testing.assert_allclose(fast[v][0], slow[v][0], rtol=1e-9)
+
+
+def test_sparse_matches_veto_a_bundle_adjustment_that_moved_a_view_away():
+    room = box_room(4, 96, 72, noise_px=0.3)
+    _, heldout, _ = _tracks(room, 128)
+    views = [0, 1, 2, 3]
+    truth = room.cameras
+    evidence = _evidence(truth, views)
+    away = perturb_cameras(truth, rot_deg=0.0, trans=0.0)
+    away.extrinsics[2] = perturb_cameras(truth.subset([2]), rot_deg=3.0, trans=0.0, seed=5).extrinsics[0]
+    from ggpt.sfm.acceptance import sparse_veto
+
+    vetoed, info = sparse_veto(evidence, truth, away, views)
+    assert 2 in vetoed and info["sparse_worst_ba_px"] > info["sparse_worst_prior_px"] + 1.0
+    assert sparse_veto(evidence, away, truth, views)[0] == []  # BA that brings the view back: no veto
+    few = SparseEvidence({k: (a[:9], b[:9]) for k, (a, b) in evidence.pairs.items()})
+    assert sparse_veto(few, truth, away, views)[0] == []  # 27 a view: too few to speak
+    # held-out tracks from the same (here exact) matches: what fooled them is a bias the sparse matches
+    # do not share, so BA's cameras are rejected and the view named for a retry
+    ok, reason, info = accept_ba(heldout, perturb_cameras(truth, rot_deg=0.2, trans=0.005, seed=1), away, views,
+                                 AcceptanceConfig(min_gain=-10.0, view_ratio=100.0), evidence=lambda: evidence)
+    assert not ok and "SIFT matches BA never saw" in reason and 2 in info["blamed_views"]
 
 
 def test_cover_views_names_the_camera_all_turned_pairs_share():

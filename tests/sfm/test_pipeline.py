@@ -116,7 +116,7 @@ def test_views_that_fail_the_acceptance_test_are_held_back_and_ba_runs_again(mon
     monkeypatch.setattr(sp, "bundle_adjust", spy_ba)
     monkeypatch.setattr(sp, "accept_ba", blame_view_2_first)
     res = run_sfm(room.views, room.prior(prior_cams, point_noise=0.05), room.matches,
-                  SfMConfig(retry_min_views=4, max_held_back=0.5))
+                  SfMConfig(retry_min_views=4, max_held_back=0.5, focal_min_gain=None))
     assert calls == [[], [2]]
     assert res.ba_converged and res.ba_report["ba_held_back_views"] == [2]
     assert "kept the prior's poses" in res.ba_report["ba_reason"]
@@ -124,5 +124,23 @@ def test_views_that_fail_the_acceptance_test_are_held_back_and_ba_runs_again(mon
     assert not torch.allclose(res.cameras.extrinsics[1], prior_cams.extrinsics[1])
     # below retry_min_views nothing is retried: the prior's cameras are kept
     calls.clear()
-    res = run_sfm(room.views, room.prior(prior_cams, point_noise=0.05), room.matches, SfMConfig())
+    res = run_sfm(room.views, room.prior(prior_cams, point_noise=0.05), room.matches, SfMConfig(focal_min_gain=None))
     assert calls == [[]] and not res.ba_converged and res.ba_report["ba_held_back_views"] == []
+
+
+def test_a_free_focal_length_must_explain_held_out_tracks_better_than_the_priors():
+    import dataclasses
+
+    room = box_room(6, 96, 72, noise_px=0.2)
+    out = {}
+    for scale in (1.0, 1.06):
+        cams = perturb_cameras(room.cameras, 1.0, 0.05)
+        cams = dataclasses.replace(cams, intrinsics=cams.intrinsics * torch.tensor([scale, scale, 1.0])[:, None])
+        res = run_sfm(room.views, room.prior(cams, point_noise=0.05), room.matches)
+        rep = res.ba_report
+        assert res.ba_converged and rep["heldout_focal_free_px"] > 0 and rep["heldout_focal_fixed_px"] > 0
+        out[scale] = rep["ba_focal"], camera_errors(res.cameras, room.cameras)
+    # the exact focal: freeing it explains nothing more, so BA keeps it (and the cameras are still right)
+    assert out[1.0][0] == "prior" and out[1.0][1]["focal_rel"] == 0.0 and out[1.0][1]["rel_rot_deg"] < 0.2
+    # 6 % off: the free focal explains the held-out tracks clearly better and is kept
+    assert out[1.06][0] == "free" and out[1.06][1]["focal_rel"] < 0.02  # kept at the prior it would be 0.06

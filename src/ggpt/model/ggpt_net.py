@@ -36,6 +36,12 @@ class GGPTConfig:
     pe_frequencies: int = 4  # "frequency of 4": bands 2^0 .. 2^3
     type_dim: int = 16  # e_type
     head_hidden: int = 256  # h_psi: 256-256-4
+    # x̂ = x + offset_scale δ: Adam moves every weight of the zero-initialised last layer by about
+    # lr a step whatever the gradient's size, so with offset_scale 1 the offsets grow to a tenth of
+    # a chunk within a hundred steps while the errors to correct are a hundredth (a residual on the
+    # classical baseline got 22 % worse by step 100 at lr 1e-4); a small scale keeps the steps in
+    # proportion. 1.0 is the paper's parameterisation (and that of the weights trained before it)
+    offset_scale: float = 1.0
 
     @property
     def embed_dim(self) -> int:
@@ -133,7 +139,7 @@ class GGPTNet(nn.Module):
         rows = self.HEAD_ROWS
         out = torch.cat([maybe_checkpoint(self.activation_checkpointing, self.head, self._head, feat[a:a + rows],
                                           z[a:a + rows]) for a in range(0, feat.shape[0], rows)])
-        return coords + out[:, :3], torch.exp(out[:, 3]) + 1.0
+        return coords + self.config.offset_scale * out[:, :3], torch.exp(out[:, 3]) + 1.0
 
     @property
     def activation_checkpointing(self) -> bool:

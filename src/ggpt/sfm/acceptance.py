@@ -14,7 +14,9 @@ degrees off on a real capture. Held-out tracks cannot tell, since they come from
 matcher as BA's (a coherent bias of the flows fits a wrong geometry as well as the right one),
 so such a move needs independent evidence: SIFT matches under a fundamental-matrix check (no
 prior, no flow), whose epipolar distances must fall under BA's cameras in every view of a pair
-that turned that far (``confirm_move``).
+that turned that far (``confirm_move``). The same matches veto any BA that they say made a view
+worse (``sparse_veto``): on a smooth object the dense matches share a bias that held-out tracks
+cannot see.
 """
 
 from __future__ import annotations
@@ -39,8 +41,11 @@ class AcceptanceConfig:
     # a trust region around the prior: held-out tracks come from the same matcher, and with two-view
     # tracks a coherent matching bias fits a wrong geometry as well as the right one (dev object-8
     # scene 0 at half width: held-out error 2.64 -> 0.30 px while BA moved a relative rotation by 11.6
-    # deg and the focal by 21 %, pose AUC@5 67 -> 16); no feed-forward prior is that far off
-    max_rotation_change_deg: float = 10.0  # largest change of any relative rotation
+    # deg and the focal by 21 %, pose AUC@5 67 -> 16). On the dev split every BA that made the cameras
+    # better turned relative rotations by at most 3.9 deg (indoor-8, outdoor-8, hololens-8, ring-8,
+    # object-8/16: 1.2 - 3.9), the ones that made them worse on smooth objects by 7.2 - 9.9 deg
+    # (object-8 scene 3: 8.6 deg, pose AUC@5 74 -> 26 at a held-out error of 0.33 px)
+    max_rotation_change_deg: float = 6.0  # largest change of any relative rotation without sparse evidence
     max_focal_change: float = 0.10  # largest relative change of a focal length
     # beyond max_rotation_change_deg, up to this, a move is accepted when independent sparse matches
     # confirm it (``confirm_move``): for every view of a pair that turned that far, at least
@@ -51,6 +56,12 @@ class AcceptanceConfig:
     confirm_min_matches: int = 30
     confirm_gain: float = 0.25
     confirm_px: float = 1.0
+    # held-out tracks share the dense matcher's biases (on a smooth object they fitted cameras 60 deg
+    # off at 0.26 px), so the sparse matches have the last word: no view with confirm_min_matches of
+    # them may see their median epipolar distance grow beyond veto_ratio x the prior's + veto_slack_px
+    veto_by_sparse: bool = True
+    veto_ratio: float = 1.25
+    veto_slack_px: float = 0.25
     min_gain: float = 0.1  # the median held-out error must fall by at least this fraction
     view_ratio: float = 2.0  # ... and no view's median error may grow beyond ratio x prior + slack
     view_slack_px: float = 0.5
@@ -155,6 +166,24 @@ def symmetric_epipolar_distance(pa: Tensor, pb: Tensor, F: Tensor) -> Tensor:
     return 0.5 * (r / lb[:, :2].norm(dim=1) + r / la[:, :2].norm(dim=1))
 
 
+def view_epipolar(evidence: SparseEvidence, cameras: Cameras, views: list[int]) -> dict[int, tuple[float, int]]:
+    """Median symmetric epipolar distance (px) of each view's sparse matches to all others, and their count.
+
+    Views without sparse matches are absent.
+    """
+    from ggpt.sfm.triangulation import fundamental_matrices
+
+    F = fundamental_matrices(cameras)
+    keep = set(views)
+    per: dict[int, list[Tensor]] = {}
+    for (a, b), (pa, pb) in evidence.pairs.items():
+        if a in keep and b in keep:
+            d = symmetric_epipolar_distance(pa, pb, F[a, b])
+            per.setdefault(a, []).append(d)
+            per.setdefault(b, []).append(d)
+    return {v: (float(torch.cat(ds).median()), int(sum(len(d) for d in ds))) for v, ds in per.items()}
+
+
 def confirm_move(evidence: SparseEvidence, prior: Cameras, adjusted: Cameras,
                  moved: list[tuple[int, int]], config: AcceptanceConfig = AcceptanceConfig()
                  ) -> tuple[bool, str, dict[str, float]]:
@@ -165,24 +194,46 @@ def confirm_move(evidence: SparseEvidence, prior: Cameras, adjusted: Cameras,
     ``confirm_min_matches`` sparse matches to all other views, whose median epipolar distance under
     BA's cameras is at most (1 - ``confirm_gain``) of the prior's or at most ``confirm_px``.
     """
-    from ggpt.sfm.triangulation import fundamental_matrices
-
-    F0, F1 = fundamental_matrices(prior), fundamental_matrices(adjusted)
+    views = sorted({v for pair in moved for v in pair})
+    every = sorted({v for pair in evidence.pairs for v in pair} | set(views))
+    before, after = view_epipolar(evidence, prior, every), view_epipolar(evidence, adjusted, every)
     info: dict[str, float] = {}
-    for v in sorted({v for pair in moved for v in pair}):
-        d0, d1 = [], []
-        for (a, b), (pa, pb) in evidence.pairs.items():
-            if v in (a, b):
-                d0.append(symmetric_epipolar_distance(pa, pb, F0[a, b]))
-                d1.append(symmetric_epipolar_distance(pa, pb, F1[a, b]))
-        count = int(sum(len(d) for d in d0))
+    for v in views:
+        count = before.get(v, (0.0, 0))[1]
         if count < config.confirm_min_matches:
             return False, f"view {v}: {count} sparse matches to confirm it (need {config.confirm_min_matches})", info
-        e0, e1 = float(torch.cat(d0).median()), float(torch.cat(d1).median())
+        e0, e1 = before[v][0], after[v][0]
         info[f"sparse_epipolar_view{v}_px"] = e1
         if not (e1 <= (1.0 - config.confirm_gain) * e0 or e1 <= config.confirm_px):
             return False, f"view {v}: sparse epipolar distance {e0:.3g} px -> {e1:.3g} px", info
     return True, f"{len(moved)} turned pair(s) confirmed by sparse matches", info
+
+
+def sparse_veto(evidence: SparseEvidence, prior: Cameras, adjusted: Cameras, views: list[int],
+                config: AcceptanceConfig = AcceptanceConfig()) -> tuple[list[int], dict[str, float]]:
+    """Views that independent sparse matches say BA made worse.
+
+    A view counts when it has ``confirm_min_matches`` sparse matches to the other ``views`` and
+    their median epipolar distance under BA's cameras exceeds ``veto_ratio`` x the prior's +
+    ``veto_slack_px``.
+
+    Returns:
+        the vetoed views and the numbers of the worst one (``sparse_worst_view``,
+        ``sparse_worst_prior_px``, ``sparse_worst_ba_px``).
+    """
+    before, after = view_epipolar(evidence, prior, views), view_epipolar(evidence, adjusted, views)
+    vetoed, worst, info = [], -float("inf"), {}
+    for v in sorted(before):
+        (e0, count), e1 = before[v], after[v][0]
+        if count < config.confirm_min_matches:
+            continue
+        excess = e1 - (config.veto_ratio * e0 + config.veto_slack_px)
+        if excess > worst:
+            worst = excess
+            info = {"sparse_worst_view": float(v), "sparse_worst_prior_px": e0, "sparse_worst_ba_px": e1}
+        if excess > 0:
+            vetoed.append(v)
+    return vetoed, info
 
 
 def cover_views(pairs: list[tuple[int, int]]) -> list[int]:
@@ -210,13 +261,21 @@ def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int
 
     Args:
         evidence: independent sparse matches, computed only when BA turned a relative rotation
-            beyond the trust region (without it, such a move is rejected).
+            beyond the trust region (without it, such a move is rejected) or passed the held-out
+            test (then a view they say got worse rejects it, ``sparse_veto``).
     Returns:
         accepted, a one-line reason, and the numbers behind it (``heldout_prior_px``,
         ``heldout_ba_px``, ``heldout_tracks``, ``worst_view``, ``worst_view_prior_px``, ``worst_view_ba_px``,
         ``ba_move_confirmed``); when particular views failed (a view's error grew, or the views of
         the pairs that turned too far), ``blamed_views`` lists them.
     """
+    if evidence is not None:  # computed at most once here, only when a test below needs it
+        lazy, cache = evidence, []
+
+        def evidence() -> SparseEvidence:
+            if not cache:
+                cache.append(lazy())
+            return cache[0]
     rot, _ = relative_pose_errors(adjusted.extrinsics[views], prior.extrinsics[views])
     move = float(rot.max()) if len(rot) else 0.0
     focal = float((adjusted.intrinsics[views, 0, 0] / prior.intrinsics[views, 0, 0] - 1).abs().max())
@@ -258,5 +317,13 @@ def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int
         info["blamed_views"] = torch.nonzero(worse > 0, as_tuple=True)[0].tolist()
         return False, (f"view {v}: held-out error {float(before.per_view[v]):.3g} px -> "
                        f"{float(after.per_view[v]):.3g} px"), info
+    if config.veto_by_sparse and evidence is not None:
+        vetoed, more = sparse_veto(evidence(), prior, adjusted, views, config)
+        info.update(more)
+        if vetoed:
+            info["blamed_views"] = vetoed
+            return False, (f"view {int(more['sparse_worst_view'])}: sparse epipolar distance "
+                           f"{more['sparse_worst_prior_px']:.3g} px -> {more['sparse_worst_ba_px']:.3g} px "
+                           "(SIFT matches BA never saw)"), info
     confirmed = f" ({move:.3g} deg turn confirmed by sparse matches)" if info.get("ba_move_confirmed") else ""
     return True, f"held-out reprojection error {e0:.3g} px -> {e1:.3g} px{confirmed}", info

@@ -43,6 +43,14 @@ class SfMConfig:
     ba_retries: int = 2
     retry_min_views: int = 12
     max_held_back: float = 0.25
+    # a free focal length must earn its place: BA with it free is kept only when its held-out error
+    # is at least this fraction below BA's with the prior's focal (None: keep whatever BA gives)
+    focal_min_gain: float | None = 0.02
+    # the sparse evidence (SIFT) that BA's acceptance test reads is matched on every pair of views up
+    # to this many views (about 15 ms a pair here), beyond it on the dense matcher's pairs only: a
+    # view the pair selection gave few partners may still have sparse matches to others (dev
+    # object-16 scene 1: the view BA turned away had them only outside its selected pairs)
+    evidence_all_pairs_up_to: int = 32
 
 
 def excluded_views(matches: Matches, m_dlt: Tensor, min_matches: int = 1) -> list[int]:
@@ -148,7 +156,11 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
         return prior.cameras, {**report, "ba_decision": "failed",
                                "ba_reason": f"only {len(in_ba)} view(s) constrained well enough to adjust"}
     init = prior.points[anchor_view, anchor_pixel[:, 1], anchor_pixel[:, 0]]
-    ba = bundle_adjust(prior.cameras, init, tracks, included, config.ba, held=weak)
+    ba_config = config.ba
+    ba = bundle_adjust(prior.cameras, init, tracks, included, ba_config, held=weak)
+    if ba.converged and ba.info.get("refine_focal") and config.focal_min_gain is not None:
+        ba, ba_config, focal = _select_focal(ba, prior, init, tracks, heldout, included, weak, config)
+        report.update(focal)
     log.info("BA: %d tracks, %d observations, cost %.4g -> %.4g in %d iterations (%s)", ba.num_tracks,
              ba.num_observations, ba.initial_cost, ba.final_cost, ba.iterations, ba.message or "solved")
     report.update(ba_iterations=ba.iterations, ba_refine_focal=bool(ba.info.get("refine_focal", False)))
@@ -158,7 +170,8 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
 
     def evidence():
         if not cache:
-            cache.append(sparse_evidence(views.gray(), included, _unordered(matches, included)))
+            pairs = None if len(included) <= config.evidence_all_pairs_up_to else _unordered(matches, included)
+            cache.append(sparse_evidence(views.gray(), included, pairs))
         return cache[0]
 
     accepted, reason, numbers = accept_ba(heldout, prior.cameras, ba.cameras, included, config.acceptance,
@@ -170,7 +183,7 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
             break
         held_back += blamed
         log.info("BA rejected (%s); adjusting again with views %s held at the prior's poses", reason, blamed)
-        retry = bundle_adjust(prior.cameras, init, tracks, included, config.ba, held=sorted(weak + held_back))
+        retry = bundle_adjust(prior.cameras, init, tracks, included, ba_config, held=sorted(weak + held_back))
         if not retry.converged:
             break
         ba = retry
@@ -185,6 +198,36 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
         return prior.cameras, {**report, "ba_decision": "rejected", "ba_reason": reason}
     log.info("BA accepted: %s", reason)
     return ba.cameras, {**report, "ba_decision": "accepted", "ba_reason": reason}
+
+
+def _select_focal(ba, prior: Prior, init: Tensor, tracks: Tracks, heldout: Tracks, included: list[int],
+                  weak: list[int], config: SfMConfig):
+    """BA with the focal free (``ba``) against BA with the prior's focal, judged on held-out tracks.
+
+    The focal length trades with rotations and distances wherever the tracks lie on a shallow
+    surface (a smooth object on a plain background): dev object-16 scene 0 reached the same held-out
+    error, 0.357 px free and 0.358 px fixed, but pose AUC@5 62.2 free and 76.2 fixed (prior 68.5).
+    A free focal is kept only when it explains held-out tracks clearly better.
+
+    Returns:
+        the BA result to go on with, its BA options, and what was decided (``ba_focal``,
+        ``heldout_focal_free_px``, ``heldout_focal_fixed_px``).
+    """
+    from dataclasses import replace
+
+    from ggpt.sfm.acceptance import held_out_error
+
+    fixed_config = replace(config.ba, refine_focal=False)
+    fixed = bundle_adjust(prior.cameras, init, tracks, included, fixed_config, held=weak)
+    if not fixed.converged:
+        return ba, config.ba, {"ba_focal": "free (BA with the prior's focal failed)"}
+    e_free = held_out_error(heldout, ba.cameras, included).median
+    e_fixed = held_out_error(heldout, fixed.cameras, included).median
+    info = {"heldout_focal_free_px": e_free, "heldout_focal_fixed_px": e_fixed}
+    if e_free <= (1.0 - config.focal_min_gain) * e_fixed:
+        return ba, config.ba, {**info, "ba_focal": "free"}
+    log.info("BA keeps the prior's focal length: free %.3g px vs fixed %.3g px on held-out tracks", e_free, e_fixed)
+    return fixed, fixed_config, {**info, "ba_focal": "prior"}
 
 
 def _was_selected(matches: Matches) -> bool:

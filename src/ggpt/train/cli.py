@@ -23,6 +23,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lr", type=float, default=3e-4)
     p.add_argument("--warmup", type=int, default=50)
     p.add_argument("--clip", type=float, default=1.0)
+    p.add_argument("--offset-scale", type=float, default=1.0,
+                   help="scale of the network's offsets (GGPTConfig.offset_scale; e.g. 0.02 for a residual)")
     p.add_argument("--lambda-id", type=float, default=0.1, help="λ_id, weight of the identity term")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--chunk-frac", type=float, default=0.2, help="chunk half-width r / R (paper 0.2)")
@@ -58,7 +60,8 @@ def run(args: argparse.Namespace) -> int:
         threads = configure_threads(ddp.world_size())
     if args.dev and args.xs_cache is None:
         raise SystemExit("ggpt train: --dev needs --xs-cache (the dev scenes' cached X_s)")
-    cfg = TrainConfig(data=str(args.data), model=args.config, input=args.input, steps=args.steps, chunks=args.chunks,
+    cfg = TrainConfig(data=str(args.data), model=args.config, offset_scale=args.offset_scale,
+                      input=args.input, steps=args.steps, chunks=args.chunks,
                       accum=args.accum, lr=args.lr, warmup=args.warmup, clip=args.clip, seed=args.seed,
                       device=args.device, eval_every=args.eval_every if args.dev else 0,
                       eval_data=[str(p) for p in args.dev or []], eval_xs_cache=str(args.xs_cache or ""),

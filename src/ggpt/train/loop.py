@@ -14,6 +14,7 @@ the chunk's size either.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import logging
 import math
@@ -24,7 +25,7 @@ from pathlib import Path
 
 import torch
 
-from ggpt.model.ggpt_net import GGPTNet
+from ggpt.model.ggpt_net import GGPTNet, ggpt_config
 from ggpt.model.losses import LossConfig, ggpt_loss
 from ggpt.refine.ggpt_refiner import TrainingBatch
 from ggpt.train import ddp
@@ -45,6 +46,7 @@ class TrainConfig:
 
     data: str = ""
     model: str = "tiny"
+    offset_scale: float = 1.0  # GGPTConfig.offset_scale of the network trained
     input: str = "prior"  # "prior", "baseline" or "mixed" (each chunk draws one of the two)
     steps: int = 2000
     chunks: int = 2  # chunks per micro-batch (per process)
@@ -226,7 +228,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, stop_after: i
     if cfg.input not in INPUT_CHOICES:
         raise ValidationError(f"ggpt train: --input must be one of {INPUT_CHOICES}, got {cfg.input!r}")
     torch.manual_seed(cfg.seed)
-    net = GGPTNet(cfg.model).to(cfg.device)
+    net = GGPTNet(dataclasses.replace(ggpt_config(cfg.model), offset_scale=cfg.offset_scale)).to(cfg.device)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     data = WindowSet(cfg.data, cfg.sampling)
     step, rows, dev_rows, best, hours = 0, [], [], {}, 0.0
