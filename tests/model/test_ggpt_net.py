@@ -121,3 +121,27 @@ def test_checkpointed_sliced_head_matches_the_plain_forward(monkeypatch):
     assert torch.allclose(xa, xb, atol=1e-6) and torch.allclose(ca, cb, atol=1e-6)
     assert all(torch.allclose(ga[n], gb[n], atol=1e-6) for n in ga)
     assert ga["type_tokens.weight"].abs().sum() > 0 and ga["backbone.stem.0.weight"].abs().sum() > 0
+
+
+def test_offset_scale_scales_the_offsets_and_old_configs_read_as_one():
+    import dataclasses
+
+    from ggpt.model.ggpt_net import GGPTConfig, ggpt_config
+
+    torch.manual_seed(0)
+    plain = GGPTNet("tiny")
+    torch.nn.init.normal_(plain.head[-1].weight, std=0.1)  # a trained-looking head: nonzero offsets
+    scaled = GGPTNet(dataclasses.replace(ggpt_config("tiny"), offset_scale=0.02))
+    scaled.load_state_dict(plain.state_dict())
+    plain.eval(), scaled.eval()  # no DropPath draws
+    coords, is_guidance, link, has_link, _ = sheet_chunk(400, 80)
+    offsets = torch.tensor([480])
+    with torch.no_grad():
+        x1, c1 = plain(coords, is_guidance, link, has_link, offsets)
+        x2, c2 = scaled(coords, is_guidance, link, has_link, offsets)
+    assert (x1 - coords).abs().max() > 1e-3
+    torch.testing.assert_close(x2 - coords, 0.02 * (x1 - coords), rtol=1e-4, atol=1e-7)
+    torch.testing.assert_close(c2, c1)  # the confidence is not scaled
+    old = ggpt_config("tiny").to_dict()
+    old.pop("offset_scale")  # a config written before the field existed
+    assert GGPTConfig.from_dict(old).offset_scale == 1.0
