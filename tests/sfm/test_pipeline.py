@@ -116,7 +116,7 @@ def test_views_that_fail_the_acceptance_test_are_held_back_and_ba_runs_again(mon
     monkeypatch.setattr(sp, "bundle_adjust", spy_ba)
     monkeypatch.setattr(sp, "accept_ba", blame_view_2_first)
     res = run_sfm(room.views, room.prior(prior_cams, point_noise=0.05), room.matches,
-                  SfMConfig(retry_min_views=4, max_held_back=0.5, focal_min_gain=None))
+                  SfMConfig(retry_min_views=4, max_held_back=0.5))
     assert calls == [[], [2]]
     assert res.ba_converged and res.ba_report["ba_held_back_views"] == [2]
     assert "kept the prior's poses" in res.ba_report["ba_reason"]
@@ -124,23 +124,37 @@ def test_views_that_fail_the_acceptance_test_are_held_back_and_ba_runs_again(mon
     assert not torch.allclose(res.cameras.extrinsics[1], prior_cams.extrinsics[1])
     # below retry_min_views nothing is retried: the prior's cameras are kept
     calls.clear()
-    res = run_sfm(room.views, room.prior(prior_cams, point_noise=0.05), room.matches, SfMConfig(focal_min_gain=None))
+    res = run_sfm(room.views, room.prior(prior_cams, point_noise=0.05), room.matches, SfMConfig())
     assert calls == [[]] and not res.ba_converged and res.ba_report["ba_held_back_views"] == []
 
 
-def test_a_free_focal_length_must_explain_held_out_tracks_better_than_the_priors():
-    import dataclasses
+def test_depth_relief_matches_the_slow_twin_and_gates_the_focal():
+    import numpy as np
 
+    from ggpt.sfm.pipeline import depth_relief
+
+    cams = box_cameras(3, 64, 48)
+    g = torch.Generator().manual_seed(0)
+    pts = torch.rand(600, 3, generator=g) * 2 - 1
+    view = torch.randint(0, 3, (600,), generator=g)
+    slow = []
+    for v in range(3):  # one point at a time: world -> camera by the 4 x 4 matrix, numpy's percentiles
+        E = np.eye(4)
+        E[:3] = cams.extrinsics[v, :3].double().numpy()
+        z = np.array([(E @ np.append(p, 1.0))[2] for p in pts[view == v].double().numpy()])
+        z = z[z > 0]
+        q10, q50, q90 = np.percentile(z, [10, 50, 90])
+        slow.append((q90 - q10) / q50)
+    assert abs(depth_relief(pts, view, cams, [0, 1, 2]) - sorted(slow)[1]) < 1e-5
+    assert np.isnan(depth_relief(pts[:5], view[:5], cams, [0, 1, 2]))  # too few points to say
+    # the box room's walls are shallow from every camera (relief 0.26): BA keeps the prior's focal;
+    # asked for no relief, it refines it
     room = box_room(6, 96, 72, noise_px=0.2)
-    out = {}
-    for scale in (1.0, 1.06):
-        cams = perturb_cameras(room.cameras, 1.0, 0.05)
-        cams = dataclasses.replace(cams, intrinsics=cams.intrinsics * torch.tensor([scale, scale, 1.0])[:, None])
-        res = run_sfm(room.views, room.prior(cams, point_noise=0.05), room.matches)
-        rep = res.ba_report
-        assert res.ba_converged and rep["heldout_focal_free_px"] > 0 and rep["heldout_focal_fixed_px"] > 0
-        out[scale] = rep["ba_focal"], camera_errors(res.cameras, room.cameras)
-    # the exact focal: freeing it explains nothing more, so BA keeps it (and the cameras are still right)
-    assert out[1.0][0] == "prior" and out[1.0][1]["focal_rel"] == 0.0 and out[1.0][1]["rel_rot_deg"] < 0.2
-    # 6 % off: the free focal explains the held-out tracks clearly better and is kept
-    assert out[1.06][0] == "free" and out[1.06][1]["focal_rel"] < 0.02  # kept at the prior it would be 0.06
+    prior = room.prior(perturb_cameras(room.cameras, 1.0, 0.05), point_noise=0.05)
+    shallow = run_sfm(room.views, prior, room.matches)
+    assert 0.1 < shallow.ba_report["ba_depth_relief"] < 0.4 and shallow.ba_converged
+    assert not shallow.ba_report["ba_refine_focal"]
+    assert torch.allclose(shallow.cameras.intrinsics[:, 0, 0], prior.cameras.intrinsics[:, 0, 0].mean().expand(6))
+    free = run_sfm(room.views, prior, room.matches, SfMConfig(focal_min_relief=0.0))
+    assert free.ba_converged and free.ba_report["ba_refine_focal"]
+    assert not torch.allclose(free.cameras.intrinsics[:, 0, 0], prior.cameras.intrinsics[:, 0, 0])

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import torch
 from torch import Tensor
@@ -43,9 +43,14 @@ class SfMConfig:
     ba_retries: int = 2
     retry_min_views: int = 12
     max_held_back: float = 0.25
-    # a free focal length must earn its place: BA with it free is kept only when its held-out error
-    # is at least this fraction below BA's with the prior's focal (None: keep whatever BA gives)
-    focal_min_gain: float | None = 0.02
+    # the focal length is refined only where the tracks have depth relief: on a shallow surface (a
+    # smooth object on a plain background) it trades with rotations and distances, and held-out
+    # tracks cannot tell (dev object-16 scene 0: 0.357 px free, 0.358 px fixed, pose AUC@5 62.2
+    # free, 76.2 fixed; prior 68.5); relief = median over views of (q90 - q10) / q50 of the
+    # anchors' prior depths in their own view. Dev: object-8 0.08-0.31, indoor-8 0.45-0.74,
+    # hololens-8 0.95-1.31, outdoor-8 1.78; with the focal fixed hololens-4 window 00052 ended at
+    # 1.6 deg instead of 0.85 at the same held-out error, so the gate is the relief, not that error
+    focal_min_relief: float = 0.4
     # the sparse evidence (SIFT) that BA's acceptance test reads is matched on every pair of views up
     # to this many views (about 15 ms a pair here), beyond it on the dense matcher's pairs only: a
     # view the pair selection gave few partners may still have sparse matches to others (dev
@@ -156,11 +161,12 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
         return prior.cameras, {**report, "ba_decision": "failed",
                                "ba_reason": f"only {len(in_ba)} view(s) constrained well enough to adjust"}
     init = prior.points[anchor_view, anchor_pixel[:, 1], anchor_pixel[:, 0]]
+    relief = depth_relief(init, anchor_view, prior.cameras, included)
+    report["ba_depth_relief"] = relief
     ba_config = config.ba
+    if not relief >= config.focal_min_relief:  # NaN (no anchors in front) keeps the focal too
+        ba_config = replace(config.ba, refine_focal=False)
     ba = bundle_adjust(prior.cameras, init, tracks, included, ba_config, held=weak)
-    if ba.converged and ba.info.get("refine_focal") and config.focal_min_gain is not None:
-        ba, ba_config, focal = _select_focal(ba, prior, init, tracks, heldout, included, weak, config)
-        report.update(focal)
     log.info("BA: %d tracks, %d observations, cost %.4g -> %.4g in %d iterations (%s)", ba.num_tracks,
              ba.num_observations, ba.initial_cost, ba.final_cost, ba.iterations, ba.message or "solved")
     report.update(ba_iterations=ba.iterations, ba_refine_focal=bool(ba.info.get("refine_focal", False)))
@@ -200,34 +206,22 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
     return ba.cameras, {**report, "ba_decision": "accepted", "ba_reason": reason}
 
 
-def _select_focal(ba, prior: Prior, init: Tensor, tracks: Tracks, heldout: Tracks, included: list[int],
-                  weak: list[int], config: SfMConfig):
-    """BA with the focal free (``ba``) against BA with the prior's focal, judged on held-out tracks.
+def depth_relief(points: Tensor, view: Tensor, cameras: Cameras, views: list[int]) -> float:
+    """How deep the tracked surface is: the median over ``views`` of (q90 - q10) / q50 of the depths
+    of the points anchored in each view, in that view's camera (NaN where no view has 10 in front).
 
-    The focal length trades with rotations and distances wherever the tracks lie on a shallow
-    surface (a smooth object on a plain background): dev object-16 scene 0 reached the same held-out
-    error, 0.357 px free and 0.358 px fixed, but pose AUC@5 62.2 free and 76.2 fixed (prior 68.5).
-    A free focal is kept only when it explains held-out tracks clearly better.
-
-    Returns:
-        the BA result to go on with, its BA options, and what was decided (``ba_focal``,
-        ``heldout_focal_free_px``, ``heldout_focal_fixed_px``).
+    Args:
+        points: (M, 3) world points; view: (M,) the view each was anchored in.
     """
-    from dataclasses import replace
-
-    from ggpt.sfm.acceptance import held_out_error
-
-    fixed_config = replace(config.ba, refine_focal=False)
-    fixed = bundle_adjust(prior.cameras, init, tracks, included, fixed_config, held=weak)
-    if not fixed.converged:
-        return ba, config.ba, {"ba_focal": "free (BA with the prior's focal failed)"}
-    e_free = held_out_error(heldout, ba.cameras, included).median
-    e_fixed = held_out_error(heldout, fixed.cameras, included).median
-    info = {"heldout_focal_free_px": e_free, "heldout_focal_fixed_px": e_fixed}
-    if e_free <= (1.0 - config.focal_min_gain) * e_fixed:
-        return ba, config.ba, {**info, "ba_focal": "free"}
-    log.info("BA keeps the prior's focal length: free %.3g px vs fixed %.3g px on held-out tracks", e_free, e_fixed)
-    return fixed, fixed_config, {**info, "ba_focal": "prior"}
+    out = []
+    for v in views:
+        E = cameras.extrinsics[v]
+        z = points[view == v] @ E[2, :3] + E[2, 3]  # depth: third row of [R | t]
+        z = z[torch.isfinite(z) & (z > 0)]
+        if len(z) >= 10:
+            q10, q50, q90 = torch.quantile(z.double(), torch.tensor([0.1, 0.5, 0.9], dtype=torch.float64)).tolist()
+            out.append((q90 - q10) / q50)
+    return float(torch.tensor(out).median()) if out else float("nan")
 
 
 def _was_selected(matches: Matches) -> bool:
