@@ -70,7 +70,8 @@ def ground(views: Views, prior: Prior, match: MatchConfig | None = None, sfm: Sf
     not accepted ends the loop and keeps its starting (the last accepted) cameras, with its own
     matches and X_s, which started closer than the round before. A round whose X_s already covers
     more than ``rematch_max_coverage`` percent of the pixels is the last: on the dev split another
-    round then added some coverage but no better cameras, at the full matching cost.
+    round then added some coverage but no better cameras, at the full matching cost. A later
+    round's BA is held to the trust region around the prior's cameras, not around its start.
 
     Memory (bytes) for N views of H x W pixels, P matched ordered pairs (about 1.5 k N with k
     partners a view, all N (N - 1) up to 8 views) and M = 2048 N BA tracks: the matches 16 PHW,
@@ -92,7 +93,7 @@ def ground(views: Views, prior: Prior, match: MatchConfig | None = None, sfm: Sf
         latest = matches = None  # a round's matches are not needed once the next one starts: free them first
         matches = match_views(views, start, match)
         t1 = time.perf_counter()
-        res = run_sfm(views, start, matches, sfm)
+        res = run_sfm(views, start, matches, sfm, origin=prior.cameras if r else None)
         timings["time_matching_s"] += t1 - t0
         timings["time_sfm_s"] += time.perf_counter() - t1
         rep = res.ba_report

@@ -280,3 +280,20 @@ def test_cover_views_names_the_camera_all_turned_pairs_share():
     pairs = [(0, 1), (1, 2), (2, 3), (0, 4)]
     cover = cover_views(pairs)
     assert all(a in cover or b in cover for a, b in pairs) and len(cover) <= 3
+
+
+def test_the_trust_region_is_measured_from_the_origin_over_all_rounds():
+    room = box_room(4, 96, 72, noise_px=0.3)
+    _, heldout, _ = _tracks(room, 128)
+    views = [0, 1, 2, 3]
+    origin = room.cameras  # the feed-forward prediction
+    turned = {}
+    for deg in (4.0, 8.0):  # a first round turned view 2 by 4 deg, the second by 4 more about the same axis
+        turned[deg] = perturb_cameras(origin, rot_deg=0.0, trans=0.0)
+        turned[deg].extrinsics[2] = perturb_cameras(origin.subset([2]), rot_deg=deg, trans=0.0, seed=3).extrinsics[0]
+    cfg = AcceptanceConfig(veto_by_sparse=False, min_gain=-10.0, view_ratio=100.0)  # the trust region alone
+    ok, _, info = accept_ba(heldout, turned[4.0], turned[8.0], views, cfg)
+    assert ok and info["ba_rotation_change_deg"] < 6.0  # this round's step: inside the trust region
+    ok, reason, info = accept_ba(heldout, turned[4.0], turned[8.0], views, cfg, origin=origin)
+    assert not ok and 7.5 < info["ba_rotation_change_deg"] < 8.5 and "from the prior" in reason
+    assert info["blamed_views"] == [2]

@@ -256,10 +256,16 @@ def cover_views(pairs: list[tuple[int, int]]) -> list[int]:
 
 def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int],
               config: AcceptanceConfig = AcceptanceConfig(),
-              evidence: Callable[[], SparseEvidence] | None = None) -> tuple[bool, str, dict[str, float]]:
+              evidence: Callable[[], SparseEvidence] | None = None,
+              origin: Cameras | None = None) -> tuple[bool, str, dict[str, float]]:
     """Compare the held-out error of the prior's and BA's cameras on the same tracks.
 
     Args:
+        origin: the cameras the trust region is measured from (default ``prior``): a later
+            grounding round starts from the last accepted cameras, but how far the result may be
+            from the feed-forward prediction without sparse evidence is a bound on the whole way,
+            not on each round's step (bench object-16 scene 0006: two steps of under 6 deg ended
+            7.4 deg off, pose AUC@5 79.8 -> 35.7).
         evidence: independent sparse matches, computed only when BA turned a relative rotation
             beyond the trust region (without it, such a move is rejected) or passed the held-out
             test (then a view they say got worse rejects it, ``sparse_veto``).
@@ -276,9 +282,10 @@ def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int
             if not cache:
                 cache.append(lazy())
             return cache[0]
-    rot, _ = relative_pose_errors(adjusted.extrinsics[views], prior.extrinsics[views])
+    origin = prior if origin is None else origin
+    rot, _ = relative_pose_errors(adjusted.extrinsics[views], origin.extrinsics[views])
     move = float(rot.max()) if len(rot) else 0.0
-    focal = float((adjusted.intrinsics[views, 0, 0] / prior.intrinsics[views, 0, 0] - 1).abs().max())
+    focal = float((adjusted.intrinsics[views, 0, 0] / origin.intrinsics[views, 0, 0] - 1).abs().max())
     info: dict[str, float] = {"ba_rotation_change_deg": move, "ba_focal_change": focal}
     if move > config.max_rotation_change_deg:
         beyond = (f"BA turned a relative rotation by {move:.3g} deg (more than "
@@ -291,7 +298,7 @@ def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int
         iu, ju = torch.triu_indices(len(views), len(views), offset=1)
         moved = [(views[int(a)], views[int(b)]) for a, b, r in zip(iu, ju, rot)
                  if float(r) > config.max_rotation_change_deg]
-        ok, why, more = confirm_move(evidence(), prior, adjusted, moved, config)
+        ok, why, more = confirm_move(evidence(), origin, adjusted, moved, config)
         info.update(more, ba_move_confirmed=float(ok))
         if not ok:
             info["blamed_views"] = cover_views(moved)

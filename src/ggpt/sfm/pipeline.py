@@ -80,13 +80,16 @@ def _check_inputs(views: Views, prior: Prior, matches: Matches) -> None:
                               + ", ".join(f"{k} {v}" for k, v in shapes.items()))
 
 
-def run_sfm(views: Views, prior: Prior, matches: Matches, config: SfMConfig = SfMConfig()) -> SfMResult:
+def run_sfm(views: Views, prior: Prior, matches: Matches, config: SfMConfig = SfMConfig(),
+            origin: Cameras | None = None) -> SfMResult:
     """Refine the prior's cameras by sparse BA and triangulate every trusted match.
 
     Args:
         views: N images at working resolution (for saliency and point colours).
         prior: the feed-forward prediction (cameras and points initialise BA).
         matches: dense matches of the selected pairs at the same resolution.
+        origin: the cameras BA's trust region is measured from (``accept_ba``; default the
+            prior's): a later grounding round passes the feed-forward prediction's.
     Returns:
         SfMResult with the BA cameras, X_s, its observations, guidance maps and timings
         (``time_masks_s``, ``time_anchors_s``, ``time_ba_s``, ``time_dlt_s``, ``time_guidance_s``,
@@ -117,7 +120,7 @@ def run_sfm(views: Views, prior: Prior, matches: Matches, config: SfMConfig = Sf
 
     cameras, report = prior.cameras, {"ba_decision": "skipped", "ba_reason": "BA not run"}
     if config.run_ba and len(included) >= 2:
-        cameras, report = _adjust(views, prior, matches, m_ba, included, config)
+        cameras, report = _adjust(views, prior, matches, m_ba, included, config, origin)
     elif config.run_ba:
         report["ba_reason"] = f"only {len(included)} view(s) with trusted matches"
     lap("ba")
@@ -135,7 +138,7 @@ def run_sfm(views: Views, prior: Prior, matches: Matches, config: SfMConfig = Sf
 
 
 def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included: list[int],
-            config: SfMConfig) -> tuple[Cameras, dict]:
+            config: SfMConfig, origin: Cameras | None = None) -> tuple[Cameras, dict]:
     """Anchors, tracks, BA and its held-out acceptance test: the cameras to use and what happened.
 
     The report holds ``ba_decision`` ("accepted", "rejected" or "failed"), ``ba_reason``, the track
@@ -181,7 +184,7 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
         return cache[0]
 
     accepted, reason, numbers = accept_ba(heldout, prior.cameras, ba.cameras, included, config.acceptance,
-                                          evidence=evidence)
+                                          evidence=evidence, origin=origin)
     held_back: list[int] = []
     for _ in range(config.ba_retries if len(included) >= config.retry_min_views else 0):
         blamed = [v for v in numbers.get("blamed_views", []) if v not in weak and v not in held_back]
@@ -194,7 +197,7 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
             break
         ba = retry
         accepted, reason, numbers = accept_ba(heldout, prior.cameras, ba.cameras, included, config.acceptance,
-                                              evidence=evidence)
+                                              evidence=evidence, origin=origin)
     report["ba_held_back_views"] = held_back
     report.update(numbers)
     if accepted and held_back:
