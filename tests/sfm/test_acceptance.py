@@ -206,8 +206,9 @@ def test_a_large_turn_is_accepted_only_when_independent_sparse_matches_confirm_i
     unseen = SparseEvidence({k: v for k, v in evidence.pairs.items() if k != (1, 2)})  # a turned pair not matched
     assert accept_ba(heldout, off, truth, views, evidence=lambda: unseen)[0]  # its views confirm it through others
     few = SparseEvidence({k: (a[:9], b[:9]) for k, (a, b) in evidence.pairs.items()})  # 27 per view
-    ok, reason, _ = accept_ba(heldout, off, truth, views, evidence=lambda: few)
+    ok, reason, info = accept_ba(heldout, off, truth, views, evidence=lambda: few)
     assert not ok and "sparse matches to confirm" in reason
+    assert len(info["blamed_views"]) == 1 and f"view {info['blamed_views'][0]}:" in reason  # held on a retry
     ok, reason, _ = accept_ba(heldout, off, truth, views, AcceptanceConfig(confirmed_rotation_change_deg=12.0),
                               evidence=lazy)
     assert not ok and "not confirmed" not in reason  # beyond what any evidence may confirm

@@ -201,10 +201,12 @@ def confirm_move(evidence: SparseEvidence, prior: Cameras, adjusted: Cameras,
     for v in views:
         count = before.get(v, (0.0, 0))[1]
         if count < config.confirm_min_matches:
+            info["unconfirmed_view"] = float(v)
             return False, f"view {v}: {count} sparse matches to confirm it (need {config.confirm_min_matches})", info
         e0, e1 = before[v][0], after[v][0]
         info[f"sparse_epipolar_view{v}_px"] = e1
         if not (e1 <= (1.0 - config.confirm_gain) * e0 or e1 <= config.confirm_px):
+            info["unconfirmed_view"] = float(v)
             return False, f"view {v}: sparse epipolar distance {e0:.3g} px -> {e1:.3g} px", info
     return True, f"{len(moved)} turned pair(s) confirmed by sparse matches", info
 
@@ -300,8 +302,8 @@ def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int
                  if float(r) > config.max_rotation_change_deg]
         ok, why, more = confirm_move(evidence(), origin, adjusted, moved, config)
         info.update(more, ba_move_confirmed=float(ok))
-        if not ok:
-            info["blamed_views"] = cover_views(moved)
+        if not ok:  # the view that could not be confirmed keeps its prior pose on a retry
+            info["blamed_views"] = [int(more["unconfirmed_view"])] if "unconfirmed_view" in more else cover_views(moved)
             return False, f"{beyond}, not confirmed: {why}", info
     if focal > config.max_focal_change:
         return False, f"BA changed a focal length by {focal:.1%} (more than {config.max_focal_change:.0%})", info
