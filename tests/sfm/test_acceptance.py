@@ -298,3 +298,19 @@ def test_the_trust_region_is_measured_from_the_origin_over_all_rounds():
     ok, reason, info = accept_ba(heldout, turned[4.0], turned[8.0], views, cfg, origin=origin)
     assert not ok and 7.5 < info["ba_rotation_change_deg"] < 8.5 and "from the prior" in reason
     assert info["blamed_views"] == [2]
+
+
+def test_a_view_held_at_its_prior_pose_needs_no_confirmation_of_its_own():
+    room = box_room(4, 96, 72, noise_px=0.3)
+    _, heldout, _ = _tracks(room, 128)
+    views = [0, 1, 2, 3]
+    truth = room.cameras
+    origin = perturb_cameras(truth, rot_deg=10.0, trans=0.0)  # the prior: 10 deg off on every view but 2
+    origin.extrinsics[2] = truth.extrinsics[2]
+    blind = SparseEvidence({k: v for k, v in _evidence(truth, views).pairs.items() if 2 not in k})  # none on 2
+    cfg = AcceptanceConfig(veto_by_sparse=False, min_gain=-10.0, view_ratio=100.0)
+    ok, reason, info = accept_ba(heldout, truth, truth, views, cfg, evidence=lambda: blind, origin=origin)
+    assert not ok and "view 2: 0 sparse matches" in reason and info["blamed_views"] == [2]
+    # BA held view 2 at its prior pose: its pairs turned because the others moved, and they are confirmed
+    ok, reason, _ = accept_ba(heldout, truth, truth, views, cfg, evidence=lambda: blind, origin=origin, held=[2])
+    assert ok and "confirmed" in reason

@@ -185,16 +185,18 @@ def view_epipolar(evidence: SparseEvidence, cameras: Cameras, views: list[int]) 
 
 
 def confirm_move(evidence: SparseEvidence, prior: Cameras, adjusted: Cameras,
-                 moved: list[tuple[int, int]], config: AcceptanceConfig = AcceptanceConfig()
-                 ) -> tuple[bool, str, dict[str, float]]:
+                 moved: list[tuple[int, int]], config: AcceptanceConfig = AcceptanceConfig(),
+                 held: list[int] | tuple[int, ...] = ()) -> tuple[bool, str, dict[str, float]]:
     """Whether independent sparse matches say BA's large turns are right.
 
     A pair that turned may not see itself (its relative rotation follows from the views between),
     so the evidence is pooled per view: every view of a pair in ``moved`` needs
     ``confirm_min_matches`` sparse matches to all other views, whose median epipolar distance under
     BA's cameras is at most (1 - ``confirm_gain``) of the prior's or at most ``confirm_px``.
+    A view in ``held`` kept its prior pose: its pairs turned because the other view moved, and
+    that one's evidence decides.
     """
-    views = sorted({v for pair in moved for v in pair})
+    views = sorted({v for pair in moved for v in pair} - set(held))
     every = sorted({v for pair in evidence.pairs for v in pair} | set(views))
     before, after = view_epipolar(evidence, prior, every), view_epipolar(evidence, adjusted, every)
     info: dict[str, float] = {}
@@ -259,7 +261,8 @@ def cover_views(pairs: list[tuple[int, int]]) -> list[int]:
 def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int],
               config: AcceptanceConfig = AcceptanceConfig(),
               evidence: Callable[[], SparseEvidence] | None = None,
-              origin: Cameras | None = None) -> tuple[bool, str, dict[str, float]]:
+              origin: Cameras | None = None, held: list[int] | tuple[int, ...] = ()
+              ) -> tuple[bool, str, dict[str, float]]:
     """Compare the held-out error of the prior's and BA's cameras on the same tracks.
 
     Args:
@@ -268,6 +271,7 @@ def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int
             from the feed-forward prediction without sparse evidence is a bound on the whole way,
             not on each round's step (bench object-16 scene 0006: two steps of under 6 deg ended
             7.4 deg off, pose AUC@5 79.8 -> 35.7).
+        held: views BA kept at their prior poses (``confirm_move``).
         evidence: independent sparse matches, computed only when BA turned a relative rotation
             beyond the trust region (without it, such a move is rejected) or passed the held-out
             test (then a view they say got worse rejects it, ``sparse_veto``).
@@ -300,7 +304,7 @@ def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int
         iu, ju = torch.triu_indices(len(views), len(views), offset=1)
         moved = [(views[int(a)], views[int(b)]) for a, b, r in zip(iu, ju, rot)
                  if float(r) > config.max_rotation_change_deg]
-        ok, why, more = confirm_move(evidence(), origin, adjusted, moved, config)
+        ok, why, more = confirm_move(evidence(), origin, adjusted, moved, config, held)
         info.update(more, ba_move_confirmed=float(ok))
         if not ok:  # the view that could not be confirmed keeps its prior pose on a retry
             info["blamed_views"] = [int(more["unconfirmed_view"])] if "unconfirmed_view" in more else cover_views(moved)

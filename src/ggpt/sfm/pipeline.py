@@ -184,7 +184,7 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
         return cache[0]
 
     accepted, reason, numbers = accept_ba(heldout, prior.cameras, ba.cameras, included, config.acceptance,
-                                          evidence=evidence, origin=origin)
+                                          evidence=evidence, origin=origin, held=weak)
     held_back: list[int] = []
     for _ in range(config.ba_retries if len(included) >= config.retry_min_views else 0):
         blamed = [v for v in numbers.get("blamed_views", []) if v not in weak and v not in held_back]
@@ -197,7 +197,7 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
             break
         ba = retry
         accepted, reason, numbers = accept_ba(heldout, prior.cameras, ba.cameras, included, config.acceptance,
-                                              evidence=evidence, origin=origin)
+                                              evidence=evidence, origin=origin, held=sorted(weak + held_back))
     report["ba_held_back_views"] = held_back
     report.update(numbers)
     if accepted and held_back:
