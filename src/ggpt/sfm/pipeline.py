@@ -216,10 +216,11 @@ def depth_relief(points: Tensor, view: Tensor, cameras: Cameras, views: list[int
     Args:
         points: (M, 3) world points; view: (M,) the view each was anchored in.
     """
+    from ggpt.geometry.camera import transform_points
+
     out = []
     for v in views:
-        E = cameras.extrinsics[v]
-        z = points[view == v] @ E[2, :3] + E[2, 3]  # depth: third row of [R | t]
+        z = transform_points(cameras.extrinsics[v], points[view == v])[:, 2]
         z = z[torch.isfinite(z) & (z > 0)]
         if len(z) >= 10:
             q10, q50, q90 = torch.quantile(z.double(), torch.tensor([0.1, 0.5, 0.9], dtype=torch.float64)).tolist()
