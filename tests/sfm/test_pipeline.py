@@ -158,3 +158,21 @@ def test_depth_relief_matches_the_slow_twin_and_gates_the_focal():
     free = run_sfm(room.views, prior, room.matches, SfMConfig(focal_min_relief=0.0))
     assert free.ba_converged and free.ba_report["ba_refine_focal"]
     assert not torch.allclose(free.cameras.intrinsics[:, 0, 0], prior.cameras.intrinsics[:, 0, 0])
+
+
+def test_the_trust_region_is_wider_where_the_surface_has_depth_relief(monkeypatch):
+    import ggpt.sfm.pipeline as sp
+
+    seen = []
+    real_accept = sp.accept_ba
+
+    def spy_accept(*args, **kwargs):
+        seen.append(args[4].max_rotation_change_deg)
+        return real_accept(*args, **kwargs)
+
+    monkeypatch.setattr(sp, "accept_ba", spy_accept)
+    room = box_room(6, 96, 72, noise_px=0.2)
+    prior = room.prior(perturb_cameras(room.cameras, 1.0, 0.05), point_noise=0.05)
+    run_sfm(room.views, prior, room.matches)  # the room's walls are shallow (relief 0.26): 6 deg
+    run_sfm(room.views, prior, room.matches, SfMConfig(focal_min_relief=0.2))  # deep enough: 10 deg
+    assert seen == [6.0, 10.0]

@@ -46,6 +46,13 @@ class AcceptanceConfig:
     # object-8/16: 1.2 - 3.9), the ones that made them worse on smooth objects by 7.2 - 9.9 deg
     # (object-8 scene 3: 8.6 deg, pose AUC@5 74 -> 26 at a held-out error of 0.33 px)
     max_rotation_change_deg: float = 6.0  # largest change of any relative rotation without sparse evidence
+    # ... where the tracked surface has depth relief (``ggpt.sfm.pipeline.depth_relief`` at least
+    # ``SfMConfig.focal_min_relief``): every wrong turn of 6-10 deg on the dev split was on a shallow,
+    # smooth object, where rotation, distance and focal trade; with relief BA is well posed and a
+    # prior more than 6 deg off must be allowed to turn (the long outdoor walk at 16 views, every
+    # pair matched: a 6.1 deg turn of a view with no SIFT match to confirm it, held-out error
+    # 10.7 -> 0.38 px, was rejected and the prior's cameras kept, pose AUC@5 49.8)
+    max_rotation_change_deep_deg: float = 10.0
     max_focal_change: float = 0.10  # largest relative change of a focal length
     # beyond max_rotation_change_deg, up to this, a move is accepted when independent sparse matches
     # confirm it (``confirm_move``): for every view of a pair that turned that far, at least

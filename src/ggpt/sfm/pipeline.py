@@ -166,9 +166,12 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
     init = prior.points[anchor_view, anchor_pixel[:, 1], anchor_pixel[:, 0]]
     relief = depth_relief(init, anchor_view, prior.cameras, included)
     report["ba_depth_relief"] = relief
-    ba_config = config.ba
+    ba_config, acceptance = config.ba, config.acceptance
     if not relief >= config.focal_min_relief:  # NaN (no anchors in front) keeps the focal too
         ba_config = replace(config.ba, refine_focal=False)
+    else:  # a deep surface: BA is well posed, its trust region wider (AcceptanceConfig)
+        acceptance = replace(acceptance, max_rotation_change_deg=max(acceptance.max_rotation_change_deg,
+                                                                     acceptance.max_rotation_change_deep_deg))
     ba = bundle_adjust(prior.cameras, init, tracks, included, ba_config, held=weak)
     log.info("BA: %d tracks, %d observations, cost %.4g -> %.4g in %d iterations (%s)", ba.num_tracks,
              ba.num_observations, ba.initial_cost, ba.final_cost, ba.iterations, ba.message or "solved")
@@ -183,7 +186,7 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
             cache.append(sparse_evidence(views.gray(), included, pairs))
         return cache[0]
 
-    accepted, reason, numbers = accept_ba(heldout, prior.cameras, ba.cameras, included, config.acceptance,
+    accepted, reason, numbers = accept_ba(heldout, prior.cameras, ba.cameras, included, acceptance,
                                           evidence=evidence, origin=origin, held=weak)
     held_back: list[int] = []
     for _ in range(config.ba_retries if len(included) >= config.retry_min_views else 0):
@@ -196,7 +199,7 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
         if not retry.converged:
             break
         ba = retry
-        accepted, reason, numbers = accept_ba(heldout, prior.cameras, ba.cameras, included, config.acceptance,
+        accepted, reason, numbers = accept_ba(heldout, prior.cameras, ba.cameras, included, acceptance,
                                               evidence=evidence, origin=origin, held=sorted(weak + held_back))
     report["ba_held_back_views"] = held_back
     report.update(numbers)
