@@ -155,7 +155,7 @@ def test_depth_relief_matches_the_slow_twin_and_gates_the_focal():
     assert 0.1 < shallow.ba_report["ba_depth_relief"] < 0.4 and shallow.ba_converged
     assert not shallow.ba_report["ba_refine_focal"]
     assert torch.allclose(shallow.cameras.intrinsics[:, 0, 0], prior.cameras.intrinsics[:, 0, 0].mean().expand(6))
-    free = run_sfm(room.views, prior, room.matches, SfMConfig(focal_min_relief=0.0))
+    free = run_sfm(room.views, prior, room.matches, SfMConfig(deep_min_relief=0.0))
     assert free.ba_converged and free.ba_report["ba_refine_focal"]
     assert not torch.allclose(free.cameras.intrinsics[:, 0, 0], prior.cameras.intrinsics[:, 0, 0])
 
@@ -174,5 +174,5 @@ def test_the_trust_region_is_wider_where_the_surface_has_depth_relief(monkeypatc
     room = box_room(6, 96, 72, noise_px=0.2)
     prior = room.prior(perturb_cameras(room.cameras, 1.0, 0.05), point_noise=0.05)
     run_sfm(room.views, prior, room.matches)  # the room's walls are shallow (relief 0.26): 6 deg
-    run_sfm(room.views, prior, room.matches, SfMConfig(focal_min_relief=0.2))  # deep enough: 10 deg
+    run_sfm(room.views, prior, room.matches, SfMConfig(deep_min_relief=0.2))  # deep enough: 10 deg
     assert seen == [6.0, 10.0]

@@ -47,7 +47,7 @@ class AcceptanceConfig:
     # (object-8 scene 3: 8.6 deg, pose AUC@5 74 -> 26 at a held-out error of 0.33 px)
     max_rotation_change_deg: float = 6.0  # largest change of any relative rotation without sparse evidence
     # ... where the tracked surface has depth relief (``ggpt.sfm.pipeline.depth_relief`` at least
-    # ``SfMConfig.focal_min_relief``): every wrong turn of 6-10 deg on the dev split was on a shallow,
+    # ``SfMConfig.deep_min_relief``): every wrong turn of 6-10 deg on the dev split was on a shallow,
     # smooth object, where rotation, distance and focal trade; with relief BA is well posed and a
     # prior more than 6 deg off must be allowed to turn (the long outdoor walk at 16 views, every
     # pair matched: a 6.1 deg turn of a view with no SIFT match to confirm it, held-out error

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from dataclasses import dataclass, field, replace
@@ -43,14 +44,15 @@ class SfMConfig:
     ba_retries: int = 2
     retry_min_views: int = 12
     max_held_back: float = 0.25
-    # the focal length is refined only where the tracks have depth relief: on a shallow surface (a
-    # smooth object on a plain background) it trades with rotations and distances, and held-out
+    # a tracked surface with at least this depth relief makes BA well posed: its focal length is
+    # refined and its trust region is AcceptanceConfig.max_rotation_change_deep_deg. On a shallow
+    # surface (a smooth object on a plain background) the focal trades with rotations and distances, and held-out
     # tracks cannot tell (dev object-16 scene 0: 0.357 px free, 0.358 px fixed, pose AUC@5 62.2
     # free, 76.2 fixed; prior 68.5); relief = median over views of (q90 - q10) / q50 of the
     # anchors' prior depths in their own view. Dev: object-8 0.08-0.31, indoor-8 0.45-0.74,
     # hololens-8 0.95-1.31, outdoor-8 1.78; with the focal fixed hololens-4 window 00052 ended at
     # 1.6 deg instead of 0.85 at the same held-out error, so the gate is the relief, not that error
-    focal_min_relief: float = 0.4
+    deep_min_relief: float = 0.4
     # the sparse evidence (SIFT) that BA's acceptance test reads is matched on every pair of views up
     # to this many views (about 15 ms a pair here), beyond it on the dense matcher's pairs only: a
     # view the pair selection gave few partners may still have sparse matches to others (dev
@@ -167,7 +169,7 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
     relief = depth_relief(init, anchor_view, prior.cameras, included)
     report["ba_depth_relief"] = relief
     ba_config, acceptance = config.ba, config.acceptance
-    if not relief >= config.focal_min_relief:  # NaN (no anchors in front) keeps the focal too
+    if not relief >= config.deep_min_relief:  # NaN (no anchors in front) counts as shallow
         ba_config = replace(config.ba, refine_focal=False)
     else:  # a deep surface: BA is well posed, its trust region wider (AcceptanceConfig)
         acceptance = replace(acceptance, max_rotation_change_deg=max(acceptance.max_rotation_change_deg,
@@ -178,13 +180,10 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
     report.update(ba_iterations=ba.iterations, ba_refine_focal=bool(ba.info.get("refine_focal", False)))
     if not ba.converged:
         return prior.cameras, {**report, "ba_decision": "failed", "ba_reason": ba.message}
-    cache: list = []
-
+    @functools.cache  # once for every acceptance test of this stage, retries included
     def evidence():
-        if not cache:
-            pairs = None if len(included) <= config.evidence_all_pairs_up_to else _unordered(matches, included)
-            cache.append(sparse_evidence(views.gray(), included, pairs))
-        return cache[0]
+        pairs = None if len(included) <= config.evidence_all_pairs_up_to else _unordered(matches, included)
+        return sparse_evidence(views.gray(), included, pairs)
 
     accepted, reason, numbers = accept_ba(heldout, prior.cameras, ba.cameras, included, acceptance,
                                           evidence=evidence, origin=origin, held=weak)
