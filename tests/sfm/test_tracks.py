@@ -149,3 +149,27 @@ def test_dlt_tracks_reach_the_partners_partners_through_one_chained_hop():
     tr_all, local_all = view_tracks(room.matches, m_all, 0)
     same, cols_all = _chain_beyond(tr_all, local_all, room.matches, m_all, 1.5)
     assert same is tr_all and cols_all == local_all
+
+
+def test_two_chained_hops_reach_a_path_graphs_far_end_like_the_twin():
+    from ggpt.sfm.masks import match_masks
+    from ggpt.sfm.pipeline import _chain_beyond
+    from ggpt.sfm.synthetic import box_room
+
+    room = box_room(5, 48, 36, spread=1.2)
+    dense = room.matches.dense()
+    keep = [(i, k) for i in range(5) for k in range(5) if abs(i - k) == 1]  # a walk: each view to its neighbours
+    sel = Matches.from_dense(*dense[:3], torch.tensor(keep))
+    _, m = match_masks(sel)
+    tr, local = view_tracks(sel, m, 0)
+    assert local == [0, 1]
+    one, cols1 = _chain_beyond(tr, local, sel, m, 1.5)
+    two, cols2 = _chain_beyond(one, cols1, sel, m, 1.5)
+    assert cols1 == [0, 1, 2] and cols2 == [0, 1, 2, 3]
+    full = Tracks(torch.full((len(tr), 5, 2), -1.0), torch.zeros(len(tr), 5, dtype=torch.bool), tr.anchor_view,
+                  tr.anchor_pixel)
+    full.pixels[:, :2], full.visible[:, :2] = tr.pixels, tr.visible
+    slow = chain_tracks(full, sel, m, 2, 1.5, targets=torch.tensor([False, False, True, True, False]))
+    assert torch.equal(two.visible, slow.visible[:, :4]) and not slow.visible[:, 4].any()
+    assert torch.equal(two.pixels[two.visible], slow.pixels[:, :4][slow.visible[:, :4]])
+    assert two.visible[:, 3].sum() > 50

@@ -41,6 +41,9 @@ class DLTConfig:
     # with pair selection an anchor view's tracks also reach its partners' partners (one chained hop,
     # proposals agreeing to chain_agree_px), for the wider baselines the selection left out
     chain: bool = True
+    # chained hops beyond the matched partners (each one more ring of views); two hops on seven dev
+    # walks (--split long-dev, 16 views): refined AUC@5 -0.3 to +1.5, mean +0.25, DLT 0-8 s slower
+    chain_hops: int = 1
     chain_agree_px: float = 1.5
 
 
