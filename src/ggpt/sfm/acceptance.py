@@ -21,6 +21,7 @@ cannot see.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Callable
 
@@ -289,12 +290,7 @@ def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int
         the pairs that turned too far), ``blamed_views`` lists them.
     """
     if evidence is not None:  # computed at most once here, only when a test below needs it
-        lazy, cache = evidence, []
-
-        def evidence() -> SparseEvidence:
-            if not cache:
-                cache.append(lazy())
-            return cache[0]
+        evidence = functools.cache(evidence)
     origin = prior if origin is None else origin
     rot, _ = relative_pose_errors(adjusted.extrinsics[views], origin.extrinsics[views])
     move = float(rot.max()) if len(rot) else 0.0
@@ -303,14 +299,12 @@ def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int
     if move > config.max_rotation_change_deg:
         beyond = (f"BA turned a relative rotation by {move:.3g} deg (more than "
                   f"{config.max_rotation_change_deg:g} deg from the prior)")
-        if evidence is None or move > config.confirmed_rotation_change_deg:
-            iu, ju = torch.triu_indices(len(views), len(views), offset=1)
-            info["blamed_views"] = cover_views([(views[int(a)], views[int(b)]) for a, b, r in zip(iu, ju, rot)
-                                                if float(r) > config.max_rotation_change_deg])
-            return False, beyond, info
         iu, ju = torch.triu_indices(len(views), len(views), offset=1)
         moved = [(views[int(a)], views[int(b)]) for a, b, r in zip(iu, ju, rot)
                  if float(r) > config.max_rotation_change_deg]
+        if evidence is None or move > config.confirmed_rotation_change_deg:
+            info["blamed_views"] = cover_views(moved)
+            return False, beyond, info
         ok, why, more = confirm_move(evidence(), origin, adjusted, moved, config, held)
         info.update(more, ba_move_confirmed=float(ok))
         if not ok:  # the view that could not be confirmed keeps its prior pose on a retry

@@ -289,9 +289,8 @@ def triangulate_views(views: Views, matches: Matches, m_dlt: Tensor, included: l
     selected = _was_selected(matches)
     for i in included if len(included) >= 2 else []:
         tr, local = view_tracks(matches, m_dlt, i)
-        if config.chain and selected:  # every candidate pair matched (up to 8 views): the tracks as they were
-            for _ in range(config.chain_hops):
-                tr, local = _chain_beyond(tr, local, matches, m_dlt, config.chain_agree_px)
+        for _ in range(config.chain_hops if selected else 0):  # every candidate pair matched: tracks as they were
+            tr, local = _chain_beyond(tr, local, matches, m_dlt, config.chain_agree_px)
         inc = keep_views[local]
         tr = Tracks(tr.pixels, tr.visible & inc[None], tr.anchor_view, tr.anchor_pixel)
         cams = cameras.subset(local)

@@ -38,11 +38,10 @@ class DLTConfig:
     min_angle_deg: float = 3.0  # drop points whose largest pairwise triangulation angle is below this
     max_epipolar_px: float = 4.0  # drop tracks with an observation this far from the anchor's epipolar line
     chunk_size: int = 1 << 13  # tracks per batch (bounds memory and stays in cache; see triangulate_dlt)
-    # with pair selection an anchor view's tracks also reach its partners' partners (one chained hop,
-    # proposals agreeing to chain_agree_px), for the wider baselines the selection left out
-    chain: bool = True
-    # chained hops beyond the matched partners (each one more ring of views); two hops on seven dev
-    # walks (--split long-dev, 16 views): refined AUC@5 -0.3 to +1.5, mean +0.25, DLT 0-8 s slower
+    # with pair selection an anchor view's tracks also reach its partners' partners (chained hops,
+    # each one more ring of views, proposals agreeing to chain_agree_px), for the wider baselines the
+    # selection left out; 0 turns it off. Two hops on seven dev walks (--split long-dev, 16 views):
+    # refined AUC@5 -0.3 to +1.5, mean +0.25, DLT 0-8 s slower
     chain_hops: int = 1
     chain_agree_px: float = 1.5
 
