@@ -117,7 +117,10 @@ class _SubMConvFn(torch.autograd.Function):
     transient gathered rows are about (R, C) however dense the level is.
     """
 
-    MIN_RUN = 1 << 16
+    # 4096, not 65536: with R below the floor every run's two transient buffers are MIN_RUN x C, and
+    # mid-sized buffers that come and go fragment glibc's heap (a 25k-point training step, quiet, 1 and
+    # 2 threads: peak RSS growth 19.7-21.9 KB a point at 65536, 16.1-18.5 at 4096, equally fast)
+    MIN_RUN = 1 << 12
 
     @staticmethod
     def forward(ctx, rows: Tensor, weight: Tensor, bias: Tensor | None, out_rows: Tensor, in_rows: Tensor,
