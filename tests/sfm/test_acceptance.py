@@ -117,7 +117,7 @@ def test_near_degenerate_ba_improves_held_out_error_or_keeps_the_prior():
     hv, hp = held_out_pixels(eligible, av, ap, 64)
     heldout = tracks_from_anchors(room.matches, m_ba, hv, hp)
     views = list(range(4))
-    ba = bundle_adjust(cams, room.points[av, ap[:, 1], ap[:, 0]], tracks, views, BAConfig(focal_min_fov_deg=0.0))
+    ba = bundle_adjust(cams, room.points[av, ap[:, 1], ap[:, 0]], tracks, views, BAConfig())
     ok, reason, info = accept_ba(heldout, cams, ba.cameras, views)
     used = ba.cameras if ok else cams
     if ok:

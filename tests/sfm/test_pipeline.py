@@ -1,5 +1,6 @@
 import torch
 
+from ggpt.sfm.bundle_adjustment import BAConfig
 from ggpt.sfm.bench import camera_errors
 from ggpt.sfm.pipeline import SfMConfig, excluded_views, run_sfm
 from ggpt.sfm.synthetic import BOX_HI, BOX_LO, box_cameras, box_room, perturb_cameras
@@ -176,3 +177,22 @@ def test_the_trust_region_is_wider_where_the_surface_has_depth_relief(monkeypatc
     run_sfm(room.views, prior, room.matches)  # the room's walls are shallow (relief 0.26): 6 deg
     run_sfm(room.views, prior, room.matches, SfMConfig(deep_min_relief=0.2))  # deep enough: 10 deg
     assert seen == [6.0, 10.0]
+
+
+def test_the_focal_is_free_only_where_the_caller_the_field_of_view_and_the_relief_allow_it():
+    from ggpt.sfm.pipeline import focal_is_free
+
+    room = box_room(4, 96, 72)
+    cams = room.cameras
+    views = [0, 1, 2, 3]
+    fov = float(torch.rad2deg(2 * torch.atan(cams.width / 2 / cams.intrinsics[:, 0, 0].double().mean())))
+    assert focal_is_free(cams, views, 0.5, SfMConfig())[0] == (fov >= 40.0)
+    free, why = focal_is_free(cams, views, 0.5, SfMConfig(focal_min_fov_deg=fov - 1.0))
+    assert free and why.startswith("refined")
+    free, why = focal_is_free(cams, views, 0.5, SfMConfig(focal_min_fov_deg=fov + 1.0))
+    assert not free and "field of view" in why
+    for relief in (0.39, float("nan")):  # NaN: nothing in front to measure, counts as shallow
+        free, why = focal_is_free(cams, views, relief, SfMConfig(focal_min_fov_deg=0.0))
+        assert not free and "relief" in why
+    given = SfMConfig(focal_min_fov_deg=0.0, ba=BAConfig(refine_focal=False))
+    assert focal_is_free(cams, views, 0.5, given) == (False, "fixed (given)")

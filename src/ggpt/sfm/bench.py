@@ -144,8 +144,10 @@ def bench_ba_synthetic(num_views: int = 8, width: int = 518, height: int = 388, 
         timings of the anchor and BA sub-stages, solver statistics and ``camera_errors`` before
         and after BA.
     """
+    from dataclasses import replace
+
     from ggpt.sfm.anchors import saliency, select_anchors
-    from ggpt.sfm.bundle_adjustment import bundle_adjust
+    from ggpt.sfm.bundle_adjustment import bundle_adjust, field_of_view_deg
     from ggpt.sfm.masks import match_masks
     from ggpt.sfm.pipeline import SfMConfig
     from ggpt.sfm.synthetic import box_room, perturb_cameras
@@ -162,8 +164,9 @@ def bench_ba_synthetic(num_views: int = 8, width: int = 518, height: int = 388, 
     tracks = tracks_from_anchors(room.matches, m_ba, anchor_view, anchor_pixel)
     t_anchor = time.perf_counter() - t0
     t0 = time.perf_counter()
+    wide = field_of_view_deg(cams, list(range(len(cams)))) >= config.focal_min_fov_deg
     ba = bundle_adjust(cams, prior.points[anchor_view, anchor_pixel[:, 1], anchor_pixel[:, 0]], tracks, None,
-                       config.ba)
+                       replace(config.ba, refine_focal=config.ba.refine_focal and wide))
     t_ba = time.perf_counter() - t0
     out = {"time_anchors_s": t_anchor, "time_ba_s": t_ba, "converged": float(ba.converged),
            "iterations": ba.iterations, "num_tracks": ba.num_tracks, "num_observations": ba.num_observations,

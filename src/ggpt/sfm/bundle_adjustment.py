@@ -49,10 +49,7 @@ class BAConfig:
 
     camera_model: str = "SIMPLE_PINHOLE"  # or "PINHOLE"
     shared_camera: bool = True  # one intrinsics for all views (False: one camera per view)
-    refine_focal: bool = True
-    # the focal length is refined only at fields of view at least this wide: at narrow ones it trades
-    # with the distance to the scene and BA drifts along that valley (module docstring of ggpt.sfm.acceptance)
-    focal_min_fov_deg: float = 40.0
+    refine_focal: bool = True  # whether the focal is observable is the SfM stage's call (``ggpt.sfm.pipeline.focal_is_free``)
     refine_principal_point: bool = False
     loss_scale_px: float = 1.0  # Cauchy scale of L_r, in pixels of reprojection error (module docstring)
     # DESIGN: 1e-6 instead of Ceres' default took 16 s -> 3 s; 1e-4 (two passes) took 4.6 s -> 0.7 s
@@ -157,6 +154,12 @@ def build_reconstruction(cameras: Cameras, views: list[int], points: Tensor, tra
     return rec, ids
 
 
+def field_of_view_deg(cameras: Cameras, views: list[int]) -> float:
+    """Horizontal field of view (degrees) at the mean focal length of ``views``."""
+    focal = float(cameras.intrinsics[views, 0, 0].double().mean())
+    return float(np.degrees(2 * np.arctan(cameras.width / 2 / focal)))
+
+
 def bundle_adjust(cameras: Cameras, points: Tensor, tracks: Tracks, views: list[int] | None = None,
                   config: BAConfig = BAConfig(), held: list[int] | tuple[int, ...] = ()) -> BAResult:
     """Refine poses (and the focal length) of ``views`` from the tracks; keep the prior on failure.
@@ -187,8 +190,6 @@ def bundle_adjust(cameras: Cameras, points: Tensor, tracks: Tracks, views: list[
     if num_tracks < config.min_tracks:
         return _failed(cameras, f"only {num_tracks} tracks seen in >= 2 views (need {config.min_tracks})",
                        num_tracks, num_obs)
-    fov = float(np.degrees(2 * np.arctan(cameras.width / 2 / float(cameras.intrinsics[views, 0, 0].double().mean()))))
-    config = replace(config, refine_focal=config.refine_focal and fov >= config.focal_min_fov_deg)
     opts = ba_options(config)
     t0 = time.perf_counter()
     init, iterations = float("nan"), 0

@@ -12,7 +12,7 @@ from torch import Tensor
 
 from ggpt.sfm.acceptance import AcceptanceConfig, accept_ba, sparse_evidence
 from ggpt.sfm.anchors import AnchorConfig, held_out_pixels, saliency, select_anchors
-from ggpt.sfm.bundle_adjustment import BAConfig, bundle_adjust, weak_views
+from ggpt.sfm.bundle_adjustment import BAConfig, bundle_adjust, field_of_view_deg, weak_views
 from ggpt.sfm.guidance import guidance_maps
 from ggpt.sfm.masks import MaskConfig, match_masks
 from ggpt.sfm.tracks import Tracks, chain_tracks, tracks_from_anchors, view_tracks
@@ -53,6 +53,9 @@ class SfMConfig:
     # hololens-8 0.95-1.31, outdoor-8 1.78; with the focal fixed hololens-4 window 00052 ended at
     # 1.6 deg instead of 0.85 at the same held-out error, so the gate is the relief, not that error
     deep_min_relief: float = 0.4
+    # ... and only at fields of view at least this wide: at narrow ones the focal trades with the
+    # distance to the scene and BA drifts along that valley (module docstring of ggpt.sfm.acceptance)
+    focal_min_fov_deg: float = 40.0
     # the sparse evidence (SIFT) that BA's acceptance test reads is matched on every pair of views up
     # to this many views (about 15 ms a pair here), beyond it on the dense matcher's pairs only: a
     # view the pair selection gave few partners may still have sparse matches to others (dev
@@ -168,16 +171,15 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
     init = prior.points[anchor_view, anchor_pixel[:, 1], anchor_pixel[:, 0]]
     relief = depth_relief(init, anchor_view, prior.cameras, included)
     report["ba_depth_relief"] = relief
-    ba_config, acceptance = config.ba, config.acceptance
-    if not relief >= config.deep_min_relief:  # NaN (no anchors in front) counts as shallow
-        ba_config = replace(config.ba, refine_focal=False)
-    else:  # a deep surface: BA is well posed, its trust region wider (AcceptanceConfig)
+    free, why = focal_is_free(prior.cameras, included, relief, config)
+    ba_config, acceptance = replace(config.ba, refine_focal=free), config.acceptance
+    if relief >= config.deep_min_relief:  # a deep surface: BA is well posed, its trust region wider
         acceptance = replace(acceptance, max_rotation_change_deg=max(acceptance.max_rotation_change_deg,
                                                                      acceptance.max_rotation_change_deep_deg))
     ba = bundle_adjust(prior.cameras, init, tracks, included, ba_config, held=weak)
-    log.info("BA: %d tracks, %d observations, cost %.4g -> %.4g in %d iterations (%s)", ba.num_tracks,
-             ba.num_observations, ba.initial_cost, ba.final_cost, ba.iterations, ba.message or "solved")
-    report.update(ba_iterations=ba.iterations, ba_refine_focal=bool(ba.info.get("refine_focal", False)))
+    log.info("BA: %d tracks, %d observations, cost %.4g -> %.4g in %d iterations (%s); focal %s", ba.num_tracks,
+             ba.num_observations, ba.initial_cost, ba.final_cost, ba.iterations, ba.message or "solved", why)
+    report.update(ba_iterations=ba.iterations, ba_refine_focal=free, ba_focal=why)
     if not ba.converged:
         return prior.cameras, {**report, "ba_decision": "failed", "ba_reason": ba.message}
     @functools.cache  # once for every acceptance test of this stage, retries included
@@ -209,6 +211,23 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
         return prior.cameras, {**report, "ba_decision": "rejected", "ba_reason": reason}
     log.info("BA accepted: %s", reason)
     return ba.cameras, {**report, "ba_decision": "accepted", "ba_reason": reason}
+
+
+def focal_is_free(cameras: Cameras, views: list[int], relief: float, config: SfMConfig) -> tuple[bool, str]:
+    """Whether BA may refine the focal length of ``views``, and why (the one place this is decided).
+
+    Free only where it is observable: the caller allows it (``config.ba.refine_focal``; False for
+    known intrinsics), the field of view is at least ``config.focal_min_fov_deg`` and the tracked
+    surface has a depth relief of at least ``config.deep_min_relief`` (NaN counts as shallow).
+    """
+    if not config.ba.refine_focal:
+        return False, "fixed (given)"
+    fov = field_of_view_deg(cameras, views)
+    if not fov >= config.focal_min_fov_deg:
+        return False, f"fixed (field of view {fov:.3g} deg < {config.focal_min_fov_deg:g})"
+    if not relief >= config.deep_min_relief:
+        return False, f"fixed (depth relief {relief:.3g} < {config.deep_min_relief:g})"
+    return True, f"refined (field of view {fov:.3g} deg, depth relief {relief:.3g})"
 
 
 def depth_relief(points: Tensor, view: Tensor, cameras: Cameras, views: list[int]) -> float:
