@@ -99,6 +99,24 @@ def test_resumed_run_repeats_the_loss_curve(train_data, tmp_path):
     assert (tmp_path / "b" / "final" / "model.safetensors").is_file()
 
 
+def test_a_run_can_start_from_saved_weights_of_the_same_network(train_data, tmp_path):
+    from ggpt.model.checkpoint import load_checkpoint, save_checkpoint
+    from ggpt.model.ggpt_net import GGPTNet
+    from ggpt.types import ValidationError
+
+    torch.manual_seed(5)
+    start = save_checkpoint(GGPTNet("tiny"), tmp_path / "start")
+    train(_cfg(train_data, steps=1, lr=0.0, init=str(start)), tmp_path / "run", progress=False)  # lr 0: no move
+    got = dict(load_checkpoint(tmp_path / "run" / "final").named_parameters())  # (BatchNorm statistics move)
+    want = dict(load_checkpoint(start).named_parameters())
+    assert all(torch.equal(got[k], want[k]) for k in want)
+    fresh = train(_cfg(train_data, steps=1, lr=0.0), tmp_path / "fresh", progress=False)
+    assert fresh["checksums"] != train(_cfg(train_data, steps=1, lr=0.0, init=str(start)), tmp_path / "again",
+                                       progress=False)["checksums"]
+    with pytest.raises(ValidationError, match="another configuration"):
+        train(_cfg(train_data, offset_scale=0.5, init=str(start)), tmp_path / "other", progress=False)
+
+
 def test_torchrun_two_processes_stay_in_sync(train_data, tmp_path):
     out = tmp_path / "ddp"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}

@@ -65,6 +65,9 @@ class TrainConfig:
     eval_xs_cache: str = ""  # where their cached X_s live (``synth.train_windows.cache_scene_xs``)
     ckpt_minutes: float = 5.0  # wall minutes between checkpoints
     ckpt_every: int = 0  # also every this many steps (0: only by time)
+    # a ``save_checkpoint`` folder (e.g. the shipped weights) the network starts from, with a fresh
+    # optimiser and schedule; its architecture must be this run's (model and offset_scale)
+    init: str = ""
 
     def modes(self) -> tuple[str, ...]:
         return ("prior", "baseline") if self.input == "mixed" else (self.input,)
@@ -233,6 +236,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, stop_after: i
     data = WindowSet(cfg.data, cfg.sampling)
     step, rows, dev_rows, best, hours = 0, [], [], {}, 0.0
     windows = len(data.scenes)
+    if run.state is None and cfg.init:
+        _warm_start(net, cfg.init)
     if run.state is not None:
         net.load_state_dict(run.state["model"])
         opt.load_state_dict(run.state["optimizer"])
@@ -308,6 +313,20 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, stop_after: i
         _write_train_json(run.out / "final", cfg, step, hours, windows, data, dev_rows[-1] if dev_rows else {})
     return {"step": step, "hours": hours, "best": best, "windows": windows, "checksums": checksums,
             "final_loss": rows[-1]["loss"] if rows else None}
+
+
+def _warm_start(net: GGPTNet, folder: str) -> None:
+    """Load the weights of a ``save_checkpoint`` folder into ``net``, whose config must be the folder's."""
+    from ggpt.model.checkpoint import load_checkpoint
+
+    start = load_checkpoint(folder)
+    if start.config.to_dict() != net.config.to_dict():
+        mine, theirs = net.config.to_dict(), start.config.to_dict()
+        diff = sorted(k for k in mine if mine[k] != theirs.get(k))
+        raise ValidationError(f"ggpt train --init: {folder} is a network of another configuration "
+                              f"(differs in {diff}); expected --config and --offset-scale to match it")
+    net.load_state_dict({k: v.to(dtype=net.state_dict()[k].dtype) for k, v in start.state_dict().items()})
+    log.info("started from the weights in %s", folder)
 
 
 def _write_train_json(folder: Path, cfg: TrainConfig, step: int, hours: float, windows: int, data: WindowSet,
