@@ -117,12 +117,31 @@ def test_a_run_can_start_from_saved_weights_of_the_same_network(train_data, tmp_
         train(_cfg(train_data, offset_scale=0.5, init=str(start)), tmp_path / "other", progress=False)
 
 
+def test_a_decision_by_the_clock_is_rank_zeros_on_every_process(tmp_path):
+    """A checkpoint falls due by wall time, which each process reads for itself: if rank 1 saw it a
+    step later than rank 0, the two would wait for each other's collectives for ever (it happened)."""
+    script = tmp_path / "flag.py"
+    script.write_text(
+        "import torch.distributed as dist\n"
+        "from ggpt.train import ddp\n"
+        "ddp.init()\n"
+        "got = [ddp.agree_flag(flag) for flag in ((ddp.rank() == 0), (ddp.rank() == 1))]\n"
+        "print('rank', ddp.rank(), got, flush=True)\n"
+        "ddp.finish()\n")
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", str(script)]
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.count("[True, False]") == 2, done.stdout
+
+
 def test_torchrun_two_processes_stay_in_sync(train_data, tmp_path):
     out = tmp_path / "ddp"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "ggpt.train",
            "--data", str(train_data), "--out", str(out), "--input", "mixed", "--steps", "3", "--chunks", "1",
-           "--threads", "1", "--no-progress", "--chunk-frac", "0.08", "--min-guidance", "10"]
+           "--threads", "1", "--no-progress", "--chunk-frac", "0.08", "--min-guidance", "10",
+           "--ckpt-minutes", "0.0005"]  # checkpoints fall due by the clock, near the step time
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads([ln for ln in proc.stdout.splitlines() if ln.startswith("{")][-1])

@@ -76,6 +76,17 @@ def agree_windows(n: int) -> int:
     return int(t)
 
 
+def agree_flag(flag: bool) -> bool:
+    """Rank 0's ``flag``, on every process: a decision taken by the clock (a checkpoint is due) must be
+    the same on all of them, or one enters the checkpoint's collectives while another is in the next
+    step's gradient averaging and both wait for ever."""
+    if not active():
+        return flag
+    t = torch.tensor([int(bool(flag))], dtype=torch.long)
+    dist.broadcast(t, 0)
+    return bool(t)
+
+
 def gather_floats(x: float) -> list[float]:
     """Every process's value of ``x``, in rank order (a one-element list without torchrun)."""
     if not active():

@@ -292,7 +292,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, stop_after: i
             log.info("dev at step %d: %s", step, {k: v for k, v in dev_rows[-1].items() if k != "step"})
             best = _maybe_best(run, net, dev_rows[-1], best, step, elapsed_h, windows, data)
         done = step >= cfg.steps or (stop_after is not None and session_steps >= stop_after)
-        due = (time.time() - t_ckpt) / 60 >= cfg.ckpt_minutes or (cfg.ckpt_every and step % cfg.ckpt_every == 0)
+        due = ddp.agree_flag((time.time() - t_ckpt) / 60 >= cfg.ckpt_minutes
+                             or bool(cfg.ckpt_every and step % cfg.ckpt_every == 0))
         if due or done:
             if not done:
                 windows = ddp.agree_windows(data.refresh() if run.rank == 0 else 0)
