@@ -74,7 +74,9 @@ def test_bench_refine_ggpt_keys_untrained_network_equals_its_input(data_dir, tmp
     row = res["scenes"][0]
     for k in ("auc5_ggpt", "auc10_ggpt", "auc5_ggpt_baseline", "auc10_ggpt_baseline"):
         assert k in row and k in res  # per scene and in the mean row
-    assert row["auc5_ggpt_baseline"] == row["auc5_baseline"] and row["auc10_ggpt_baseline"] == row["auc10_baseline"]
+    # an untrained network returns its input (up to the chunks' float round trip)
+    assert row["auc5_ggpt_baseline"] == pytest.approx(row["auc5_baseline"], abs=1e-3)
+    assert row["auc10_ggpt_baseline"] == pytest.approx(row["auc10_baseline"], abs=1e-3)
     assert abs(row["auc5_ggpt"] - row["auc5_prior"]) < 1.0
     assert res["checkpoint"] == ck and res["checkpoint_baseline"] == ck
 

@@ -169,5 +169,6 @@ def test_dev_evaluation_runs_bench_code_and_an_untrained_network_scores_its_inpu
     assert len(ev.cases) == 1  # the scene without a cached X_s is skipped
     torch.manual_seed(0)
     row = ev.evaluate(GGPTNet("tiny"))
-    assert row["auc5_ggpt_baseline"] == row["auc5_baseline"] and "auc5_ggpt" not in row
+    # an untrained network returns its input up to the chunks' float round trip (1e-7 m)
+    assert row["auc5_ggpt_baseline"] == pytest.approx(row["auc5_baseline"], abs=1e-3) and "auc5_ggpt" not in row
     assert dev_score(row) == row["auc5_ggpt_baseline"]
