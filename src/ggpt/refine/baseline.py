@@ -54,13 +54,7 @@ class BaselineConfig:
     per_view: bool = True  # step 2 on / off
     knn: int = 12  # links used per pixel by the residual field
     sigma_frac: float = 0.02  # σ of the field as a fraction of R = 3 std(X_s)
-    # λ: weight of the zero residual ("keep the aligned prior"), in units of one link at distance 0: a
-    # pixel takes half of the links' correction where their weights sum to λ. Chosen on the dev split
-    # (mean AUC@5, X_s from the SfM stage) over λ = 0.05 (before), 0.3, 1, 3, 10: indoor-8 vggt prior
-    # 58.47 / 58.67 / 59.33 / 59.76 / 58.40, indoor-8 pi3 67.43 / 68.07 / 68.97 / 70.50 / 71.75,
-    # object-8 vggt 40.24 / 40.32 / 40.36 / 40.60 / 40.62: a field that trusts a few links fully
-    # copies their noise into the pixels around them, which costs most where the prior is good.
-    prior_weight: float = 3.0
+    prior_weight: float = 0.05  # λ: weight of the zero residual ("keep the aligned prior")
     field: bool = True  # step 3 on / off
     query_stride: int = 2  # the field is evaluated every ``query_stride`` pixels, then upsampled (joint bilateral)
     max_field_links: int = 30_000  # links per view the field uses (a random subset beyond that, for speed)
