@@ -321,12 +321,13 @@ def _warm_start(net: GGPTNet, folder: str) -> None:
     from ggpt.model.checkpoint import load_checkpoint
 
     start = load_checkpoint(folder)
-    if start.config.to_dict() != net.config.to_dict():
-        mine, theirs = net.config.to_dict(), start.config.to_dict()
+    mine, theirs = net.config.to_dict(), start.config.to_dict()
+    if mine != theirs:
         diff = sorted(k for k in mine if mine[k] != theirs.get(k))
         raise ValidationError(f"ggpt train --init: {folder} is a network of another configuration "
                               f"(differs in {diff}); expected --config and --offset-scale to match it")
-    net.load_state_dict({k: v.to(dtype=net.state_dict()[k].dtype) for k, v in start.state_dict().items()})
+    own = net.state_dict()
+    net.load_state_dict({k: v.to(dtype=own[k].dtype) for k, v in start.state_dict().items()})
     log.info("started from the weights in %s", folder)
 
 
