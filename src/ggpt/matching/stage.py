@@ -43,11 +43,16 @@ class MatchConfig:
     second: str | None = None
     min_overlap: float = 0.05  # pairs where fewer of view i's prior points land in view k are skipped
     pairs: str = "auto"  # "auto": each view to its ``partners`` best views by prior co-visibility; "all"
-    # k of "auto"; with N <= max(k + 1, all_pairs_up_to) views "auto" matches every pair. Dev
-    # indoor-16 scene 0 (refined AUC@5 / pose AUC@5 after BA / ordered pairs): all 62.5 / 99.0 / 240, k 8 61.9 / 99.0 / 156,
-    # k 6 61.5 / 99.2 / 116, k 4 60.1 / 99.3 / 80; dev outdoor-16 scene 0: all 19.8 / 99.2 / 236, k 6 18.4 / 99.0 / 118;
-    # scene 1: all 27.1 / 95.2 / 240, k 8 26.2 / 95.0 / 154, k 6 24.8 / 96.3 / 120 (outdoor loses more: the nearest
-    # partners are short baselines, and far facades need wide ones to pass the 3 degree angle filter)
+    # k of "auto"; with N <= max(k + 1, all_pairs_up_to) views "auto" matches every pair. Measured at 16 views
+    # against all pairs (refined AUC@5 difference; matching time as a share of all pairs'). Dev split: six
+    # outdoor and two indoor walks (``--split long-dev``) and dev indoor-16 / outdoor-16 scenes 0-1: k 6 mean
+    # -1.60 (+1.8 .. -4.2) at 0.46-0.61 of the time, k 5 mean -1.28 (+1.0 .. -4.2) at 0.36-0.50; pose AUC@5
+    # after BA within 0.5 for both (on the walks one scene's refined AUC@5 moves by 2-4 points with any change
+    # of the pair set; two DLT hops instead of one: -2.9 to +0.5). k 5 is not the default because of the
+    # object rings: bench object-16 pose AUC@5 after BA 75.8 with k 5 against 79.9 with k 6 (prior 75.6; one
+    # scene 65.8 -> 39.7 by a sparse-confirmed 8.7 deg turn; BA on smooth objects is chaotic in the pair set,
+    # k 6 itself loses 20 on another scene), and elsewhere hololens-16 73.4 / 74.0, ring-16 74.3 / 72.9,
+    # realistic-16 83.7 / 84.2. Before the chained DLT tracks: dev indoor-16 scene 0 all 62.5, k 8 61.9, k 6 61.5
     partners: int = 6
     all_pairs_up_to: int = 8
     pair_rank: str = "overlap"  # partners by "overlap" or by triangulable "coverage" (ggpt.matching.pairs)

@@ -33,7 +33,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--pairs", choices=["auto", "all"], default="auto",
                    help="auto: each view matched to its --partners best views by the prior's co-visibility "
                         "(every pair up to 8 views); all: every pair")
-    p.add_argument("--partners", type=int, default=6, help="views each view is matched to with --pairs auto")
+    p.add_argument("--partners", type=int, default=None,
+                   help="views each view is matched to with --pairs auto (default: MatchConfig.partners, 6)")
     p.add_argument("--pair-rank", choices=["overlap", "coverage"], default="overlap",
                    help="partners: the most overlapping views, or those that make the most pixels triangulable")
     p.add_argument("--anchors", type=int, default=2048, help="BA anchors per view (n_BA)")
@@ -61,7 +62,9 @@ def run(args: argparse.Namespace) -> int:
                        ba=BAConfig(camera_model=args.camera_model, shared_camera=not args.per_view_cameras),
                        run_ba=not args.no_ba)
     match = MatchConfig(matcher=args.matcher, second=args.second, sparse_init=args.sparse_init, pairs=args.pairs,
-                        partners=args.partners, pair_rank=args.pair_rank)
+                        pair_rank=args.pair_rank)
+    if args.partners is not None:
+        match.partners = args.partners
     g = ground(scene.views, scene.prior, match, config)
     res, t_match = g.sfm, g.timings["time_matching_s"]
     total = t_match + g.timings["time_sfm_s"]  # matching + BA + DLT + guidance, like ``ggpt bench sfm``
