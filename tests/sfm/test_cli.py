@@ -2,6 +2,7 @@ import json
 
 import numpy as np
 import pycolmap
+import pytest
 import torch
 
 from ggpt.cli import main
@@ -58,8 +59,6 @@ def test_ggpt_sfm_partners_default_is_the_match_config_default(monkeypatch, tmp_
     scene = Scene(room.views, prior=room.prior(room.cameras))
     write_scene(scene, tmp_path / "scene")
     for extra, expected in (([], MatchConfig().partners), (["--partners", "3"], 3)):
-        try:
+        with pytest.raises(RuntimeError, match="stop after the configuration"):
             main(["sfm", str(tmp_path / "scene"), "--out", str(tmp_path / "out"), "--width", "32", *extra])
-        except RuntimeError:
-            pass
         assert seen[-1] == expected

@@ -57,8 +57,8 @@ class BaselineConfig:
     # λ: weight of the zero residual ("keep the aligned prior"). A larger λ trusts a few links less: on
     # the dev split λ = 3 raised the mean AUC@5 (indoor-8 vggt 58.47 -> 59.76, pi3 67.43 -> 70.50,
     # object-8 40.24 -> 40.60), but on outdoor-8, whose priors are far off and whose links are sparse
-    # in 3D against σ, it lost 1.6-8.6 on five of the six scenes measured (e.g. 42.2 -> 33.6): the right λ depends on the
-    # prior's error and the links' density, so one fixed value stays small
+    # in 3D against σ, it lost 1.6-8.6 on five of the six scenes measured (e.g. 42.2 -> 33.6): the
+    # right λ depends on the prior's error and the links' density, so one fixed value stays small
     prior_weight: float = 0.05
     field: bool = True  # step 3 on / off
     query_stride: int = 2  # the field is evaluated every ``query_stride`` pixels, then upsampled (joint bilateral)
