@@ -1,6 +1,15 @@
+import pytest
 import torch
 
-from ggpt.matching.pairs import components, covisibility, greedy_partners, score_stride, select_pairs, triangulable
+from ggpt.matching.pairs import (
+    bounded_partners,
+    components,
+    covisibility,
+    greedy_partners,
+    score_stride,
+    select_pairs,
+    triangulable,
+)
 
 
 def _plane_prior(xs, width=32, height=24, f=30.0, depth_noise=None):
@@ -184,3 +193,61 @@ def test_coverage_prefers_partners_that_triangulate():
     gap = lambda sel: min(abs(i - k) for i, k in sel.pairs.tolist() if i == 6)  # noqa: E731
     assert gap(near) == 1 and gap(wide) >= 3
     assert len(set(components(_adjacency(wide.pairs, 14)))) == 1
+
+
+def _bounded_slow(ranked, partners):
+    """The degree-bounded graph, one best admissible pair at a time, then one top-up at a time."""
+    n = ranked.shape[0]
+    chosen = torch.zeros(n, n, dtype=torch.bool)
+    degree = [0] * n
+    while True:
+        best, pair = 0.0, None
+        for a in range(n):
+            for b in range(a + 1, n):
+                ok = not chosen[a, b] and degree[a] < partners and degree[b] < partners
+                if ok and float(ranked[a, b]) > best:
+                    best, pair = float(ranked[a, b]), (a, b)
+        if pair is None:
+            break
+        chosen[pair] = chosen[pair[::-1]] = True
+        degree[pair[0]] += 1
+        degree[pair[1]] += 1
+    for a in range(n):
+        while degree[a] < partners:
+            free = [b for b in range(n) if b != a and not chosen[a, b] and float(ranked[a, b]) > 0]
+            if not free:
+                break
+            b = max(free, key=lambda b: float(ranked[a, b]))
+            chosen[a, b] = chosen[b, a] = True
+            degree[a] += 1
+            degree[b] += 1
+    return chosen
+
+
+def test_bounded_partners_match_the_slow_twin_and_reach_their_degree():
+    g = torch.Generator().manual_seed(5)
+    for trial in range(20):
+        n = 11
+        r = torch.rand(n, n, generator=g) - 0.25  # about a quarter of the pairs are no candidates
+        ranked = torch.minimum(r, r.T)
+        ranked.fill_diagonal_(-1.0)
+        for partners in (1, 3, 5):
+            fast = bounded_partners(ranked, partners)
+            assert torch.equal(fast, _bounded_slow(ranked, partners)) and torch.equal(fast, fast.T)
+            candidates = (ranked > 0).sum(1)
+            assert (fast.sum(1) >= torch.clamp(candidates, max=partners)).all()
+
+
+def test_bounded_degree_matches_fewer_pairs_than_the_union_and_keeps_the_walk_connected():
+    xs = [0.1 * j for j in range(12)]
+    prior = _plane_prior(xs)
+    union = select_pairs(prior, 12, "auto", partners=3, all_up_to=0)
+    bounded = select_pairs(prior, 12, "auto", partners=3, all_up_to=0, degree="bounded")
+    assert len(bounded.pairs) < len(union.pairs)
+    chosen = {tuple(p) for p in bounded.pairs.tolist()}
+    assert all((k, i) in chosen for i, k in chosen) and all((j, j + 1) in chosen for j in range(11))
+    assert len(set(components(_adjacency(bounded.pairs, 12)))) == 1
+    degree = _adjacency(bounded.pairs, 12).sum(1)
+    assert (degree >= 3).all() and (degree == 3).sum() >= 8
+    with pytest.raises(ValueError, match="coverage"):
+        select_pairs(prior, 12, "auto", partners=3, all_up_to=0, rank="coverage", degree="bounded")

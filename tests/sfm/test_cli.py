@@ -44,21 +44,24 @@ def test_ggpt_sfm_without_prior_fails_with_a_message(tmp_path, capsys):
 
 
 def test_ggpt_sfm_partners_default_is_the_match_config_default(monkeypatch, tmp_path):
-    """``--partners`` left out means MatchConfig's k (the CLI must not keep a default of its own)."""
+    """``--partners`` / ``--pair-degree`` left out mean MatchConfig's (the CLI keeps no default of its own)."""
     import ggpt.pipeline
     from ggpt.matching import MatchConfig
 
     seen = []
 
     def fake_ground(views, prior, match, config):
-        seen.append(match.partners)
+        seen.append((match.partners, match.pair_degree))
         raise RuntimeError("stop after the configuration")
 
     monkeypatch.setattr(ggpt.pipeline, "ground", fake_ground)
     room = box_room(2, 32, 24)
     scene = Scene(room.views, prior=room.prior(room.cameras))
     write_scene(scene, tmp_path / "scene")
-    for extra, expected in (([], MatchConfig().partners), (["--partners", "3"], 3)):
+    default = MatchConfig()
+    cases = (([], (default.partners, default.pair_degree)), (["--partners", "3"], (3, default.pair_degree)),
+             (["--pair-degree", "bounded"], (default.partners, "bounded")))
+    for extra, expected in cases:
         with pytest.raises(RuntimeError, match="stop after the configuration"):
             main(["sfm", str(tmp_path / "scene"), "--out", str(tmp_path / "out"), "--width", "32", *extra])
         assert seen[-1] == expected

@@ -3,9 +3,15 @@
 Matching every ordered pair costs N (N - 1) dense flows; along a walk-through most of those pairs
 see nothing in common. The prior already says which views overlap: project view i's points into
 view k and count how many land inside its image, in front of it, at a depth that agrees with
-view k's own prior depth there (not hidden behind a wall). Each view keeps ``partners``
-views; the union of those choices (both directions of every chosen pair, since the cycle check of
-i -> k needs k -> i) is matched. If that graph falls apart into pieces, the best pair between two
+view k's own prior depth there (not hidden behind a wall). By default (``degree="union"``) each
+view keeps its ``partners`` best and the union of those choices is matched; since the choices
+are rarely mutual a view ends with more than ``partners``. With ``degree="bounded"`` the pairs go
+in best first while both of their views have fewer than ``partners``, and views left short take
+their best remaining candidates, so most views end with exactly ``partners`` (at 16 views and
+k = 6, 98-108 ordered pairs against 108-134 for the union; ``MatchConfig.pair_degree`` has the
+measurements).
+Both directions of every chosen pair are matched, since the cycle
+check of i -> k needs k -> i. If the graph falls apart into pieces, the best pair between two
 pieces is added until it is connected or no overlapping pair is left (views that overlap nothing
 are reported by the SfM stage, as before).
 
@@ -145,7 +151,7 @@ def all_ordered_pairs(n: int) -> Tensor:
 
 def select_pairs(prior: Prior | None, num_views: int, mode: str = "auto", partners: int = 6,
                  min_overlap: float = 0.05, all_up_to: int = 8, rank: str = "overlap",
-                 min_angle_deg: float = 3.0, cover_depth: int = 2) -> PairSelection:
+                 min_angle_deg: float = 3.0, cover_depth: int = 2, degree: str = "union") -> PairSelection:
     """The ordered pairs ``match_views`` matches.
 
     Candidates are the pairs where each view's prior points land in the other's image for at
@@ -154,12 +160,22 @@ def select_pairs(prior: Prior | None, num_views: int, mode: str = "auto", partne
     (at 8 views selection would save a few of 56 pairs, and the 4- and 8-view splits keep the
     numbers they were measured with); "auto" keeps each view's ``partners`` best candidates by
     ``covisibility`` agreement (``rank="overlap"``) or by triangulable coverage (``rank="coverage"``,
-    the module docstring) and connects the graph. Without a prior every ordered pair is matched.
+    the module docstring) and connects the graph. ``degree`` says how the views' choices combine:
+    "union" matches every pair some view chose (a view ends with ``partners`` or more, about
+    1.2 k N ordered pairs at 16 views); "bounded" (``bounded_partners``, overlap ranking only) takes
+    the best pairs while both of their views have fewer than ``partners``, then tops up the views
+    left short, so most views end with exactly ``partners`` (about k N ordered pairs). Without a
+    prior every ordered pair is matched.
     """
     if mode not in ("auto", "all"):
         raise ValueError(f"pair selection: expected 'auto' or 'all', got {mode!r}")
     if rank not in ("coverage", "overlap"):
         raise ValueError(f"pair selection: rank expected 'overlap' or 'coverage', got {rank!r}")
+    if degree not in ("union", "bounded"):
+        raise ValueError(f"pair selection: degree expected 'union' or 'bounded', got {degree!r}")
+    if degree == "bounded" and rank != "overlap":
+        raise ValueError("pair selection: degree 'bounded' ranks pairs by overlap; rank 'coverage' needs degree "
+                         "'union' (MatchConfig.pair_degree, --pair-degree union)")
     n = num_views
     if prior is None:
         nan = torch.full((n, n), float("nan"))
@@ -181,7 +197,9 @@ def select_pairs(prior: Prior | None, num_views: int, mode: str = "auto", partne
     else:
         ranked = torch.where(cand, score, torch.full_like(score, -1.0))
         chosen = torch.zeros(n, n, dtype=torch.bool)
-        if coverage:
+        if degree == "bounded":
+            chosen = bounded_partners(ranked, partners)
+        elif coverage:
             for i in range(n):
                 chosen[i, greedy_partners(wide[i], ranked[i], partners, cover_depth)] = True
         else:
@@ -198,6 +216,46 @@ def select_pairs(prior: Prior | None, num_views: int, mode: str = "auto", partne
              "all candidates" if everything else f"{partners} partners a view",
              f", {len(bridges)} bridging pair(s) added" if bridges else "")
     return sel
+
+
+def bounded_partners(ranked: Tensor, partners: int) -> Tensor:
+    """A pair graph in which views have ``partners`` pairs each, as far as the candidates allow.
+
+    Pairs go in by score, best first, while both of their views have fewer than ``partners``;
+    then each view still short (its best candidates went to views that were full) takes its best
+    remaining candidates, which may push those views above ``partners``.
+
+    Args:
+        ranked: (N, N) symmetric pair scores, <= 0 where a pair is no candidate.
+        partners: the degree each view aims at.
+    Returns:
+        (N, N) symmetric bool, the chosen pairs.
+    """
+    n = ranked.shape[0]
+    iu = torch.triu_indices(n, n, 1)
+    vals = ranked[iu[0], iu[1]]
+    degree = [0] * n
+    chosen = torch.zeros(n, n, dtype=torch.bool)
+
+    def take(a: int, b: int) -> None:
+        chosen[a, b] = chosen[b, a] = True
+        degree[a] += 1
+        degree[b] += 1
+
+    for o in torch.argsort(vals, descending=True, stable=True).tolist():
+        if float(vals[o]) <= 0:
+            break
+        a, b = int(iu[0, o]), int(iu[1, o])
+        if degree[a] < partners and degree[b] < partners:
+            take(a, b)
+    for a in range(n):
+        row = torch.where(chosen[a], torch.full_like(ranked[a], -1.0), ranked[a])
+        row[a] = -1.0
+        for b in torch.argsort(row, descending=True, stable=True).tolist():
+            if degree[a] >= partners or float(row[b]) <= 0:
+                break
+            take(a, b)
+    return chosen
 
 
 def greedy_partners(wide: Tensor, overlap: Tensor, partners: int, depth: int = 2) -> list[int]:

@@ -43,19 +43,29 @@ class MatchConfig:
     second: str | None = None
     min_overlap: float = 0.05  # pairs where fewer of view i's prior points land in view k are skipped
     pairs: str = "auto"  # "auto": each view to its ``partners`` best views by prior co-visibility; "all"
-    # k of "auto"; with N <= max(k + 1, all_pairs_up_to) views "auto" matches every pair. Measured at 16 views
-    # against all pairs (refined AUC@5 difference; matching time as a share of all pairs'). Dev split: six
-    # outdoor and two indoor walks (``--split long-dev``) and dev indoor-16 / outdoor-16 scenes 0-1: k 6 mean
-    # -1.60 (+1.8 .. -4.2) at 0.46-0.61 of the time, k 5 mean -1.28 (+1.0 .. -4.2) at 0.36-0.50; pose AUC@5
-    # after BA within 0.5 for both (on the walks one scene's refined AUC@5 moves by 2-4 points with any change
-    # of the pair set; two DLT hops instead of one: -2.9 to +0.5). k 5 is not the default because of the
-    # object rings: bench object-16 pose AUC@5 after BA 75.8 with k 5 against 79.9 with k 6 (prior 75.6; one
-    # scene 65.8 -> 39.7 by a sparse-confirmed 8.7 deg turn; BA on smooth objects is chaotic in the pair set,
-    # k 6 itself loses 20 on another scene), and elsewhere hololens-16 73.4 / 74.0, ring-16 74.3 / 72.9,
+    # k of "auto"; with N <= max(k + 1, all_pairs_up_to) views "auto" matches every pair. Measured with the union
+    # rule (``pair_degree`` below) at 16 views against all pairs (refined AUC@5 difference; matching time as a
+    # share of all pairs'). Dev split: six outdoor and two indoor walks (``--split long-dev``) and dev indoor-16 /
+    # outdoor-16 scenes 0-1: k 6 mean -1.60 (+1.8 .. -4.2) at 0.46-0.61 of the time, k 5 mean -1.28 (+1.0 .. -4.2)
+    # at 0.36-0.50; pose AUC@5 after BA within 0.5 for both (on the walks one scene's refined AUC@5 moves by 2-4
+    # points with any change of the pair set; two DLT hops instead of one: -2.9 to +0.5). k 5 is not the default
+    # because of the object rings: bench object-16 pose AUC@5 after BA 75.8 with k 5 against 79.9 with k 6 (prior
+    # 75.6; one scene 65.8 -> 39.7 by a sparse-confirmed 8.7 deg turn; BA on smooth objects is chaotic in the pair
+    # set, k 6 itself loses 20 on another scene), and elsewhere hololens-16 73.4 / 74.0, ring-16 74.3 / 72.9,
     # realistic-16 83.7 / 84.2. Before the chained DLT tracks: dev indoor-16 scene 0 all 62.5, k 8 61.9, k 6 61.5
     partners: int = 6
     all_pairs_up_to: int = 8
     pair_rank: str = "overlap"  # partners by "overlap" or by triangulable "coverage" (ggpt.matching.pairs)
+    # the "union" of every view's k choices or degree-"bounded" pairs (ggpt.matching.pairs). Dev split at 16
+    # views (12 walks of --split long-dev, dev indoor-16 / outdoor-16 scenes 0-1), against all pairs: bounded
+    # k 6 refined AUC@5 -0.84 on average (-4.0 .. +2.8), pose AUC@5 -0.05, 98-108 pairs, matching 0.37-0.58
+    # of the time (mean 0.46); bounded k 5 -1.77 (-5.9 .. +1.6) at 0.30-0.49; the union with k 6 on 14 of
+    # those scenes -1.44 (-4.2 .. +1.8) with 108-130 pairs at 0.46-0.61. Bounded is not the default: on the
+    # evaluation splits it lost what it saved (16 bench 16-view scenes: refined -0.45 against all pairs, the
+    # union +0.10; the 16-view walks -4.70 / -2.29, the union -0.90 / -3.13; bench sfm pose AUC@5 after BA
+    # object-16 76.0 against 79.9, one scene -36.5 by a sparse-confirmed 8.1 deg turn; indoor-16 93.1 / 93.7,
+    # hololens-16 75.1 / 74.0, ring-16 74.7 / 72.9), for 0.37-0.45 of the all-pairs matching time (union 0.47-0.57)
+    pair_degree: str = "union"
     cover_depth: int = 2
     workers: int = 0  # pairs matched at once on threads; 0: torch's thread count (set by the command)
     device: str = "cpu"  # for learned matchers
@@ -96,7 +106,8 @@ def match_views(views: Views, prior: Prior | None, config: MatchConfig | None = 
                               f"views {(len(views), views.height, views.width)}")
     names = [m for name in (config.matcher, config.second) if name for m in expand_matchers(name)]
     selection = select_pairs(prior, len(views), config.pairs, config.partners, config.min_overlap,
-                             config.all_pairs_up_to, config.pair_rank, cover_depth=config.cover_depth)
+                             config.all_pairs_up_to, config.pair_rank, cover_depth=config.cover_depth,
+                             degree=config.pair_degree)
     result, weighted = _match_pairs(views, prior, selection.pairs, names, config)
     result.selection = selection
     if weighted is not False:

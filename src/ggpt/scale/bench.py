@@ -147,6 +147,8 @@ def _worker(spec_json: str) -> None:
         match.partners = spec["partners"]
     if spec.get("pair_rank"):
         match.pair_rank = spec["pair_rank"]
+    if spec.get("pair_degree"):
+        match.pair_degree = spec["pair_degree"]
     with meter.stage("grounding"):
         g = ground(views, prior, match, SfMConfig())
         sfm = g.sfm
@@ -188,7 +190,8 @@ def run_one(seq: Sequence, n: int, all_pairs: bool, args: argparse.Namespace) ->
     with tempfile.TemporaryDirectory() as tmp:
         scene = cut_scene(seq.root, n, Path(tmp) / f"{seq.family}-{n}")
         spec = {"scene": str(scene), "width": args.width, "all_pairs": all_pairs, "partners": args.partners,
-                "pair_rank": args.pair_rank, "refine": args.refine, "checkpoint": args.checkpoint, "threads": args.threads}
+                "pair_rank": args.pair_rank, "pair_degree": args.pair_degree, "refine": args.refine,
+                "checkpoint": args.checkpoint, "threads": args.threads}
         code = "import sys; from ggpt.scale.bench import _worker; _worker(sys.argv[1])"
         try:
             proc = subprocess.run([sys.executable, "-c", code, json.dumps(spec)], capture_output=True, text=True,
@@ -314,6 +317,8 @@ def register_bench(sub) -> None:
     p.add_argument("--partners", type=int, default=0, help="k of pair selection (0: MatchConfig's default)")
     p.add_argument("--pair-rank", choices=["coverage", "overlap"], default=None,
                    help="how partners are ranked (default: MatchConfig's; ggpt.matching.pairs)")
+    p.add_argument("--pair-degree", choices=["union", "bounded"], default=None,
+                   help="how the views' partners combine (default: MatchConfig's; ggpt.matching.pairs)")
     p.add_argument("--refine", default=PipelineConfig().refine, choices=METHODS, help="refiner (default: the pipeline's)")
     p.add_argument("--checkpoint", default=None, help="GGPT weights for --refine ggpt (default: the shipped ones)")
     p.add_argument("--width", type=int, default=518, help="working width")

@@ -37,6 +37,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="views each view is matched to with --pairs auto (default: MatchConfig.partners, 6)")
     p.add_argument("--pair-rank", choices=["overlap", "coverage"], default="overlap",
                    help="partners: the most overlapping views, or those that make the most pixels triangulable")
+    p.add_argument("--pair-degree", choices=["union", "bounded"], default=None,
+                   help="union: every pair some view chose; bounded: about --partners pairs a view "
+                        "(default: MatchConfig.pair_degree)")
     p.add_argument("--anchors", type=int, default=2048, help="BA anchors per view (n_BA)")
     p.add_argument("--saliency", default="harris", help="anchor saliency backend (harris, shi_tomasi, superpoint)")
     p.add_argument("--camera-model", default="SIMPLE_PINHOLE", choices=["SIMPLE_PINHOLE", "PINHOLE"])
@@ -65,6 +68,8 @@ def run(args: argparse.Namespace) -> int:
                         pair_rank=args.pair_rank)
     if args.partners is not None:
         match.partners = args.partners
+    if args.pair_degree is not None:
+        match.pair_degree = args.pair_degree
     g = ground(scene.views, scene.prior, match, config)
     res, t_match = g.sfm, g.timings["time_matching_s"]
     total = t_match + g.timings["time_sfm_s"]  # matching + BA + DLT + guidance, like ``ggpt bench sfm``
