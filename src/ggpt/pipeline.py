@@ -75,11 +75,11 @@ def ground(views: Views, prior: Prior, match: MatchConfig | None = None, sfm: Sf
 
     Memory (bytes) for N views of H x W pixels, P matched ordered pairs (about 1.2 k N with k
     partners a view and the default union rule, 1.05 k N with ``MatchConfig.pair_degree =
-    "bounded"``, all N (N - 1) up to 8 views) and M = 2048 N BA tracks: the matches 16 PHW, the third-view check
-    2 PHW while it runs, the M_BA / M_DLT masks 2 PHW, the views, prior and guidance about 45 NHW,
-    the BA and held-out tracks about 30 MN while they are chained, and one view's DLT tracks at a
-    time. At width 518 (HW = 2e5) with k = 6 (P about 7 N): 4 MB a pair and 9 MB a view, about
-    40 N MB, plus 0.06 N^2 MB of tracks (0.6 GB at 100 views).
+    "bounded"``, all N (N - 1) up to 8 views) and M = 2048 N BA tracks: the matches 16 PHW, the
+    third-view check 2 PHW while it runs, the M_BA / M_DLT masks 2 PHW, the views, prior and
+    guidance about 45 NHW, the BA and held-out tracks about 30 MN while they are chained, and one
+    view's DLT tracks at a time. At width 518 (HW = 2e5) with k = 6 (P about 7 N): 4 MB a pair
+    and 9 MB a view, about 40 N MB, plus 0.06 N^2 MB of tracks (0.6 GB at 100 views).
 
     Returns:
         Grounding; ``timings`` has ``time_matching_s`` and ``time_sfm_s`` summed over the rounds

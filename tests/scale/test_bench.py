@@ -87,7 +87,8 @@ def test_bench_scale_end_to_end(tiny_data, tmp_path, capsys):
 
 
 def test_a_run_past_its_timeout_is_recorded_as_failed(tiny_data):
-    args = Namespace(width=64, partners=0, pair_rank=None, pair_degree=None, refine="prior", checkpoint=None, threads=1, timeout=0.5)
+    args = Namespace(width=64, partners=0, pair_rank=None, pair_degree=None, refine="prior", checkpoint=None,
+                     threads=1, timeout=0.5)
     row = run_one(Sequence("indoor", tiny_data / "indoor-6" / "0000", 6), 2, False, args)
     assert row["error"].startswith("timeout") and row["time_total_s"] is None and row["views"] == 2
 

@@ -9,11 +9,10 @@ are rarely mutual a view ends with more than ``partners``. With ``degree="bounde
 in best first while both of their views have fewer than ``partners``, and views left short take
 their best remaining candidates, so most views end with exactly ``partners`` (at 16 views and
 k = 6, 98-108 ordered pairs against 108-134 for the union; ``MatchConfig.pair_degree`` has the
-measurements).
-Both directions of every chosen pair are matched, since the cycle
-check of i -> k needs k -> i. If the graph falls apart into pieces, the best pair between two
-pieces is added until it is connected or no overlapping pair is left (views that overlap nothing
-are reported by the SfM stage, as before).
+measurements). Both directions of every chosen pair are matched, since the cycle check of i -> k
+needs k -> i. If the graph falls apart into pieces, the best pair between two pieces is added
+until it is connected or no overlapping pair is left (views that overlap nothing are reported by
+the SfM stage, as before).
 
 Which partners: a match only becomes X_s where its rays meet at 3 degrees or more (the DLT
 filter), so the nearest views (short baselines: along an outdoor walk far facades meet at well
