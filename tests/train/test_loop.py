@@ -117,6 +117,29 @@ def test_a_run_can_start_from_saved_weights_of_the_same_network(train_data, tmp_
         train(_cfg(train_data, offset_scale=0.5, init=str(start)), tmp_path / "other", progress=False)
 
 
+def test_a_trunk_start_returns_its_input_until_trained(train_data, tmp_path):
+    from ggpt.model.checkpoint import load_checkpoint, save_checkpoint
+    from ggpt.model.ggpt_net import GGPTNet
+
+    torch.manual_seed(6)
+    moving = GGPTNet("tiny")
+    torch.nn.init.normal_(moving.head[-1].weight, std=1e-2)  # a trained network moves points
+    torch.nn.init.normal_(moving.head[-1].bias, std=1e-2)
+    start = save_checkpoint(moving, tmp_path / "start")
+    train(_cfg(train_data, steps=1, lr=0.0, offset_scale=0.1, init=str(start), init_head="zero"), tmp_path / "run",
+          progress=False)
+    got = load_checkpoint(tmp_path / "run" / "final")
+    assert got.config.offset_scale == 0.1
+    head, want = got.head[-1], load_checkpoint(start).head[-1]
+    assert torch.count_nonzero(head.weight[:3]) == 0 and torch.count_nonzero(head.bias[:3]) == 0
+    assert torch.equal(head.weight[3], want.weight[3]) and torch.equal(head.bias[3], want.bias[3])  # confidence kept
+    got.eval()
+    coords = torch.rand(50, 3)
+    x_hat, _ = got(coords, torch.zeros(50, dtype=torch.bool), coords, torch.zeros(50, dtype=torch.bool),
+                   torch.tensor([50]))
+    assert torch.equal(x_hat, coords)
+
+
 def test_a_decision_by_the_clock_is_rank_zeros_on_every_process(tmp_path):
     """A checkpoint falls due by wall time, which each process reads for itself: if rank 1 saw it a
     step later than rank 0, the two would wait for each other's collectives for ever (it happened)."""

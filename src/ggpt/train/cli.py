@@ -16,6 +16,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     p.add_argument("--init", type=Path, default=None,
                    help="start a new run from these weights (a checkpoint folder, e.g. src/ggpt/weights/ggpt-tiny)")
+    p.add_argument("--init-head", default="keep", choices=["keep", "zero"],
+                   help="zero: start the head's offset rows of --init at zero (the untrained network returns "
+                        "its input: a residual, e.g. on --input baseline); --offset-scale may then differ")
     p.add_argument("--input", default="prior", choices=["prior", "baseline", "mixed"],
                    help="dense input: the aligned prior (paper), the classical baseline's output, or both")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
@@ -67,7 +70,8 @@ def run(args: argparse.Namespace) -> int:
                       accum=args.accum, lr=args.lr, warmup=args.warmup, clip=args.clip, seed=args.seed,
                       device=args.device, eval_every=args.eval_every if args.dev else 0,
                       eval_data=[str(p) for p in args.dev or []], eval_xs_cache=str(args.xs_cache or ""),
-                      ckpt_minutes=args.ckpt_minutes, ckpt_every=args.ckpt_every, init=str(args.init or ""))
+                      ckpt_minutes=args.ckpt_minutes, ckpt_every=args.ckpt_every, init=str(args.init or ""),
+                      init_head=args.init_head)
     cfg.loss.lambda_id = args.lambda_id
     cfg.sampling.patches = PatchConfig(half_width_frac=args.chunk_frac, min_guidance=args.min_guidance)
     logging.getLogger(__name__).info("ggpt train: %d process(es) x %d thread(s)", ddp.world_size(), threads)

@@ -68,6 +68,9 @@ class TrainConfig:
     # a ``save_checkpoint`` folder (e.g. the shipped weights) the network starts from, with a fresh
     # optimiser and schedule; its architecture must be this run's (model and offset_scale)
     init: str = ""
+    # "zero": take the trunk of ``init`` but start the head's offset rows at zero, so the untrained
+    # network returns its input (a residual on ``--input baseline``); offset_scale may then differ
+    init_head: str = "keep"
 
     def modes(self) -> tuple[str, ...]:
         return ("prior", "baseline") if self.input == "mixed" else (self.input,)
@@ -230,6 +233,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, stop_after: i
     cfg = run.cfg
     if cfg.input not in INPUT_CHOICES:
         raise ValidationError(f"ggpt train: --input must be one of {INPUT_CHOICES}, got {cfg.input!r}")
+    if cfg.init_head not in ("keep", "zero"):
+        raise ValidationError(f"ggpt train: --init-head must be keep or zero, got {cfg.init_head!r}")
     torch.manual_seed(cfg.seed)
     net = GGPTNet(dataclasses.replace(ggpt_config(cfg.model), offset_scale=cfg.offset_scale)).to(cfg.device)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -237,7 +242,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, stop_after: i
     step, rows, dev_rows, best, hours = 0, [], [], {}, 0.0
     windows = len(data.scenes)
     if run.state is None and cfg.init:
-        _warm_start(net, cfg.init)
+        _warm_start(net, cfg.init, zero_offsets=cfg.init_head == "zero")
     if run.state is not None:
         net.load_state_dict(run.state["model"])
         opt.load_state_dict(run.state["optimizer"])
@@ -316,18 +321,28 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, stop_after: i
             "final_loss": rows[-1]["loss"] if rows else None}
 
 
-def _warm_start(net: GGPTNet, folder: str) -> None:
-    """Load the weights of a ``save_checkpoint`` folder into ``net``, whose config must be the folder's."""
+def _warm_start(net: GGPTNet, folder: str, zero_offsets: bool = False) -> None:
+    """Load the weights of a ``save_checkpoint`` folder into ``net``, whose config must be the folder's.
+
+    With ``zero_offsets`` the rows of the head's last layer that make the offsets δ start at zero
+    (the confidence row is kept), so the network returns its input until it learns otherwise, and
+    ``offset_scale`` (which only scales δ) may differ from the folder's.
+    """
     from ggpt.model.checkpoint import load_checkpoint
 
     start = load_checkpoint(folder)
     mine, theirs = net.config.to_dict(), start.config.to_dict()
-    if mine != theirs:
-        diff = sorted(k for k in mine if mine[k] != theirs.get(k))
+    ignored = {"offset_scale"} if zero_offsets else set()
+    diff = sorted(k for k in mine if k not in ignored and mine[k] != theirs.get(k))
+    if diff:
         raise ValidationError(f"ggpt train --init: {folder} is a network of another configuration "
                               f"(differs in {diff}); expected --config and --offset-scale to match it")
     own = net.state_dict()
     net.load_state_dict({k: v.to(dtype=own[k].dtype) for k, v in start.state_dict().items()})
+    if zero_offsets:
+        with torch.no_grad():
+            net.head[-1].weight[:3].zero_()
+            net.head[-1].bias[:3].zero_()
     log.info("started from the weights in %s", folder)
 
 
