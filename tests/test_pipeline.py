@@ -78,6 +78,7 @@ def test_demo_refuses_ggpt_without_weights_before_running_a_stage(tmp_path, caps
     from ggpt.cli import main
 
     monkeypatch.setattr("ggpt.weights.shipped_checkpoint", lambda *args, **kwargs: None)  # a version without weights
+    monkeypatch.setattr("ggpt.weights.shipped_checkpoint_for", lambda *args, **kwargs: None)
 
     assert main(["demo", "--refine", "ggpt", "--out", str(tmp_path / "out")]) == 1
     err = capsys.readouterr().err

@@ -42,8 +42,8 @@ class PipelineConfig:
 
     match: MatchConfig = field(default_factory=MatchConfig)
     sfm: SfMConfig = field(default_factory=SfMConfig)
-    refine: str = "baseline"  # "prior", "baseline" or "ggpt"
-    checkpoint: str | None = None  # GGPT weights for refine == "ggpt"
+    refine: str = "baseline"  # "prior", "baseline", "ggpt" or "ggpt_baseline"
+    checkpoint: str | None = None  # GGPT weights for the GGPT refiners
     grounding: GroundingConfig = field(default_factory=GroundingConfig)
 
 

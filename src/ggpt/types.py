@@ -388,7 +388,7 @@ class Reconstruction:
         conf: (N, H, W) confidence of the refinement (or the prior's).
         cameras: the cameras that go with the points.
         colors: (N, H, W, 3) RGB in [0, 1].
-        method: which refiner produced it ("prior", "baseline", "ggpt").
+        method: which refiner produced it ("prior", "baseline", "ggpt", "ggpt_baseline").
     """
 
     points: Tensor

@@ -26,6 +26,7 @@ def _photos(folder, n=2):
 ])
 def test_bad_input_gets_a_clear_error_and_nothing_is_written(tmp_path, capsys, monkeypatch, case, expected):
     monkeypatch.setattr("ggpt.weights.shipped_checkpoint", lambda *args, **kwargs: None)  # a version without weights
+    monkeypatch.setattr("ggpt.weights.shipped_checkpoint_for", lambda *args, **kwargs: None)
     photos = tmp_path / "photos"
     args = ["--prior", "file"]
     if case == "empty":

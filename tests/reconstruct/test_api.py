@@ -115,9 +115,22 @@ def test_known_poses_skip_ba_and_are_kept(tiny_scene, tmp_path):
 
 def test_refine_ggpt_without_weights_fails_before_anything_is_written(tiny_scene, tmp_path, monkeypatch):
     monkeypatch.setattr("ggpt.weights.shipped_checkpoint", lambda *args, **kwargs: None)  # a version without weights
+    monkeypatch.setattr("ggpt.weights.shipped_checkpoint_for", lambda *args, **kwargs: None)
     with pytest.raises(ValidationError, match="--refine ggpt needs GGPT weights"):
         ggpt.reconstruct(tiny_scene, tmp_path / "out", **{**FAST, "refine": "ggpt"})
     assert not (tmp_path / "out").exists()
+
+
+def test_each_ggpt_refiner_takes_the_shipped_weights_of_its_input(tmp_path, monkeypatch):
+    from ggpt.reconstruct.api import ReconstructConfig, check_options
+
+    for mode in ("prior", "baseline"):
+        (tmp_path / mode).mkdir()
+    monkeypatch.setattr("ggpt.weights.shipped_checkpoint_for", lambda mode, root=None: tmp_path / mode)
+    assert check_options(ReconstructConfig(refine="ggpt")) == ("ggpt", tmp_path / "prior")
+    assert check_options(ReconstructConfig(refine="ggpt_baseline")) == ("ggpt_baseline", tmp_path / "baseline")
+    assert check_options(ReconstructConfig(refine="ggpt_baseline", checkpoint=str(tmp_path / "prior")))[1] == str(
+        tmp_path / "prior")
 
 
 def test_simulated_prior_needs_ground_truth_and_file_prior_needs_a_file(tmp_path):

@@ -20,6 +20,9 @@ def test_every_method_returns_a_reconstruction_in_the_sfm_frame(toy, tmp_path):
     assert out.method == "ggpt" and out.points.shape == prior.points.shape
     # an untrained GGPTNet starts as the identity (zero last layer): the aligned prior comes back
     assert torch.allclose(out.points, rec.points, atol=1e-4)
+    # ... and on the baseline input the baseline's output (exact here: the toy's links are the truth)
+    res = refine(prior, sfm, "ggpt_baseline", checkpoint=ckpt, config=cfg)
+    assert res.method == "ggpt_baseline" and (res.points - truth).abs().max() < 1e-4
 
 
 def test_bad_arguments_fail_early(toy):

@@ -20,8 +20,10 @@ def sample_dir() -> Path:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="run the pipeline on the embedded sample scene and print measured metrics")
     p.add_argument("--out", type=Path, default=Path("ggpt-demo"), help="output folder (default ./ggpt-demo)")
-    p.add_argument("--refine", default="baseline", choices=["prior", "baseline", "ggpt"], help="refiner")
-    p.add_argument("--checkpoint", default=None, help="GGPT weights for --refine ggpt (default: the shipped ones)")
+    p.add_argument("--refine", default="baseline", choices=["prior", "baseline", "ggpt", "ggpt_baseline"],
+                   help="refiner")
+    p.add_argument("--checkpoint", default=None,
+                   help="GGPT weights for --refine ggpt / ggpt_baseline (default: the shipped ones for that input)")
     p.set_defaults(func=run)
 
 
@@ -31,13 +33,13 @@ def run(args: argparse.Namespace) -> int:
 
     from ggpt.types import ValidationError
 
-    if args.refine == "ggpt" and not args.checkpoint:  # checked before any stage runs
-        from ggpt.weights import shipped_checkpoint
+    if args.refine.startswith("ggpt") and not args.checkpoint:  # checked before any stage runs
+        from ggpt.weights import shipped_checkpoint_for
 
-        args.checkpoint = shipped_checkpoint()
+        args.checkpoint = shipped_checkpoint_for("baseline" if args.refine == "ggpt_baseline" else "prior")
         if args.checkpoint is None:
-            raise ValidationError("--refine ggpt needs --checkpoint DIR: no trained GGPT weights ship with this "
-                                  "version (use --refine baseline, the default)")
+            raise ValidationError(f"--refine {args.refine} needs --checkpoint DIR: no trained GGPT weights for its "
+                                  "input ship with this version (use --refine baseline, the default)")
     root = sample_dir()
     scene = read_scene(root)
     print(f"sample scene: {len(scene)} views at {scene.views.width}x{scene.views.height} from {root}")

@@ -23,9 +23,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "da3, or a path to a prior .npz/folder")
     p.add_argument("--prior-file", type=Path, default=None,
                    help="for --prior file: a prior .npz or a custom-eval folder (default: INPUT/prior.npz)")
-    p.add_argument("--refine", default=None, choices=["ggpt", "baseline", "prior"],
+    p.add_argument("--refine", default=None, choices=["ggpt", "ggpt_baseline", "baseline", "prior"],
                    help="refiner (default: the best shipped one; 'baseline' until GGPT weights ship)")
-    p.add_argument("--checkpoint", default=None, help="GGPT weights folder for --refine ggpt")
+    p.add_argument("--checkpoint", default=None,
+                   help="GGPT weights folder for --refine ggpt / ggpt_baseline (default: the shipped ones)")
     p.add_argument("--intrinsics", type=Path, default=None,
                    help="known K: (3, 3) for all or (N, 3, 3) per image at the original size, pixel centre (0, 0) "
                         "(.npy/.txt/.json); BA keeps it fixed")

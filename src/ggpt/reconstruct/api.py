@@ -39,8 +39,9 @@ class ReconstructConfig:
         prior: prior backend name (``ggpt.prior.BACKENDS``) or a path to a prior file/folder (``file``).
         prior_file: the file or folder for the ``file`` backend (default: a scene folder's prior.npz).
         prior_options: extra keyword options for the backend.
-        refine: "ggpt", "baseline" or "prior"; None is the best shipped refiner (``ggpt.weights``).
-        checkpoint: GGPT weights folder for a "ggpt" refiner (default: the shipped weights).
+        refine: "ggpt", "ggpt_baseline", "baseline" or "prior"; None is the best shipped refiner
+            (``ggpt.weights``).
+        checkpoint: GGPT weights folder for a GGPT refiner (default: the shipped weights for its input).
         intrinsics, poses: files of known cameras (``ggpt.reconstruct.inputs``).
         max_views: keep at most this many views, evenly spaced (None: all).
         frames: frames sampled from a video input.
@@ -213,14 +214,14 @@ def reconstruct(input: str | Path, out: str | Path, config: ReconstructConfig | 
 def check_options(config: ReconstructConfig) -> tuple[str, str | Path | None]:
     """The refiner and its checkpoint, checked before any stage (a missing checkpoint fails here)."""
     from ggpt.refine.api import METHODS
-    from ggpt.weights import best_refiner, shipped_checkpoint
+    from ggpt.weights import best_refiner, shipped_checkpoint_for
 
     method = config.refine or best_refiner()
     if method not in METHODS:
         raise ValidationError(f"--refine {method}: unknown refiner; expected one of {', '.join(METHODS)}")
     checkpoint = config.checkpoint
     if method.startswith("ggpt"):
-        checkpoint = checkpoint or shipped_checkpoint()
+        checkpoint = checkpoint or shipped_checkpoint_for("baseline" if method == "ggpt_baseline" else "prior")
         if checkpoint is None:
             raise ValidationError(f"--refine {method} needs GGPT weights: none ship with this version and no "
                                   "--checkpoint DIR was given (use --refine baseline)")

@@ -1,7 +1,7 @@
 """Refinement of the prior's dense point maps under the guidance of the SfM cloud X_s.
 
-``refine(prior, sfm, method="baseline" | "ggpt" | "prior", checkpoint=..., config=...)`` is the
-stage. Rooms: ``patches`` (chunking and unit-cube normalisation), ``align`` (trimmed Umeyama of
+``refine(prior, sfm, method="baseline" | "ggpt" | "ggpt_baseline" | "prior", checkpoint=...,
+config=...)`` is the stage. Rooms: ``patches`` (chunking and unit-cube normalisation), ``align`` (trimmed Umeyama of
 X_d to X_s), ``baseline`` (the classical refiner), ``ggpt_refiner`` (network inference over
 patches, training samples), ``upsample`` (edge-aware upsampling), ``synthetic_sfm`` (a labelled
 stand-in for X_s from ground truth), ``bench`` (``ggpt bench refine``).

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -12,7 +13,7 @@ from ggpt.refine.baseline import BaselineConfig, refine_baseline
 from ggpt.refine.ggpt_refiner import GGPTRefineConfig, refine_ggpt
 from ggpt.types import Prior, Reconstruction, SfMResult
 
-METHODS = ("prior", "baseline", "ggpt")
+METHODS = ("prior", "baseline", "ggpt", "ggpt_baseline")
 
 
 def refine(prior: Prior, sfm: SfMResult, method: str = "baseline", checkpoint: str | Path | torch.nn.Module | None = None,
@@ -23,9 +24,12 @@ def refine(prior: Prior, sfm: SfMResult, method: str = "baseline", checkpoint: s
         prior: X_d (N, H, W, 3), confidence and cameras.
         sfm: X_s, the guidance map x_{d->s} and mask, and the refined cameras.
         method: "prior" (the prior aligned to X_s, nothing else), "baseline" (the classical
-            refiner, ``refine.baseline``) or "ggpt" (the network over patches).
-        checkpoint: for "ggpt", a checkpoint folder (``ggpt.model.checkpoint``) or a loaded network.
-        config: ``BaselineConfig`` for "baseline", ``GGPTRefineConfig`` for "ggpt".
+            refiner, ``refine.baseline``), "ggpt" (the network over patches, on the aligned prior:
+            the paper) or "ggpt_baseline" (the network on the baseline's output, a residual).
+        checkpoint: for the GGPT methods, a checkpoint folder (``ggpt.model.checkpoint``) or a loaded
+            network (``ggpt.weights.shipped_checkpoint_for`` names the shipped one for each input).
+        config: ``BaselineConfig`` for "baseline", ``GGPTRefineConfig`` for the GGPT methods (its
+            ``input`` is set by the method).
         colors: (N, H, W, 3) RGB for the output, mid-grey if None.
     Returns:
         the refined Reconstruction in X_s's frame.
@@ -42,10 +46,10 @@ def refine(prior: Prior, sfm: SfMResult, method: str = "baseline", checkpoint: s
             raise TypeError(f"refine: method 'baseline' takes a BaselineConfig, got {type(config).__name__}")
         return refine_baseline(prior, sfm, config or BaselineConfig(), colors)
     if config is not None and not isinstance(config, GGPTRefineConfig):
-        raise TypeError(f"refine: method 'ggpt' takes a GGPTRefineConfig, got {type(config).__name__}")
-    config = config or GGPTRefineConfig()
+        raise TypeError(f"refine: method {method!r} takes a GGPTRefineConfig, got {type(config).__name__}")
+    config = replace(config or GGPTRefineConfig(), input="baseline" if method == "ggpt_baseline" else "prior")
     if checkpoint is None:
-        raise ValueError("refine: method 'ggpt' needs a checkpoint (a folder written by "
+        raise ValueError(f"refine: method {method!r} needs a checkpoint (a folder written by "
                          "ggpt.model.checkpoint.save_checkpoint, or a GGPTNet)")
     net = checkpoint if isinstance(checkpoint, torch.nn.Module) else _load(checkpoint, config.device)
     net.eval()

@@ -110,7 +110,8 @@ def ggpt_rows(scene: Scene, sfm: SfMResult, net_prior, net_baseline, config: GGP
             net.eval()
             rec = refine_ggpt(scene.prior, sfm, net, cfg, dense=baseline_points if mode == "baseline" else None)
         else:
-            rec = refine(scene.prior, sfm, "ggpt", checkpoint=net, config=cfg)
+            method = "ggpt" if mode == "prior" else "ggpt_baseline"
+            rec = refine(scene.prior, sfm, method, checkpoint=net, config=cfg)
         row[f"ggpt{suffix}_scene_time_s"] = time.perf_counter() - t
         m = evaluate_points(rec.points, scene.gt)
         row.update({f"auc5_ggpt{suffix}": m["auc5"], f"auc10_ggpt{suffix}": m["auc10"]})

@@ -197,7 +197,8 @@ def refine_ggpt(prior: Prior, sfm: SfMResult, net: Net, config: GGPTRefineConfig
         proc = network_pixels(n, h, w, config.dense_stride)
         _fill_off_grid(aligned, grid_input, out, out_conf, proc, config.dense_stride, sigma)
     colors = torch.full((n, h, w, 3), 0.5) if colors is None else colors
-    return Reconstruction(out, out_conf, sfm.cameras, colors, method="ggpt")
+    method = "ggpt" if config.input == "prior" else "ggpt_baseline"
+    return Reconstruction(out, out_conf, sfm.cameras, colors, method=method)
 
 
 def dense_input(prior: Prior, sfm: SfMResult, mode: str = "prior") -> Tensor:

@@ -261,10 +261,10 @@ def run(args: argparse.Namespace) -> int:
     if not seqs:
         raise FileNotFoundError(f"bench scale: no <family>-<N>/0000 scene folders for {args.families} under "
                                 f"{args.data} (write them with `ggpt synth benchmark --split long --out DIR`)")
-    if args.refine == "ggpt" and not args.checkpoint:
+    if args.refine.startswith("ggpt") and not args.checkpoint:
         from ggpt.weights import shipped_checkpoint_for
 
-        ck = shipped_checkpoint_for("prior")
+        ck = shipped_checkpoint_for("baseline" if args.refine == "ggpt_baseline" else "prior")
         args.checkpoint = str(ck) if ck else None
     rows: list[dict] = []
     result = {"bench": "scale", "data": str(args.data), "width": args.width, "refine": args.refine, "runs": rows,
@@ -320,7 +320,7 @@ def register_bench(sub) -> None:
     p.add_argument("--pair-degree", choices=["union", "bounded"], default=None,
                    help="how the views' partners combine (default: MatchConfig's; ggpt.matching.pairs)")
     p.add_argument("--refine", default=PipelineConfig().refine, choices=METHODS, help="refiner (default: the pipeline's)")
-    p.add_argument("--checkpoint", default=None, help="GGPT weights for --refine ggpt (default: the shipped ones)")
+    p.add_argument("--checkpoint", default=None, help="GGPT weights for --refine ggpt / ggpt_baseline (default: the shipped ones)")
     p.add_argument("--width", type=int, default=518, help="working width")
     p.add_argument("--threads", type=int, default=0, help="torch threads per run (0: torch's default)")
     p.add_argument("--timeout", type=float, default=3600.0, help="seconds a run may take before it is recorded as failed")
