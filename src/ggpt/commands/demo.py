@@ -30,13 +30,13 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from ggpt.io.scene import read_scene
     from ggpt.pipeline import PipelineConfig, reconstruct, write_outputs
-
+    from ggpt.refine.api import GGPT_INPUTS
     from ggpt.types import ValidationError
 
-    if args.refine.startswith("ggpt") and not args.checkpoint:  # checked before any stage runs
+    if args.refine in GGPT_INPUTS and not args.checkpoint:  # checked before any stage runs
         from ggpt.weights import shipped_checkpoint_for
 
-        args.checkpoint = shipped_checkpoint_for("baseline" if args.refine == "ggpt_baseline" else "prior")
+        args.checkpoint = shipped_checkpoint_for(GGPT_INPUTS[args.refine])
         if args.checkpoint is None:
             raise ValidationError(f"--refine {args.refine} needs --checkpoint DIR: no trained GGPT weights for its "
                                   "input ship with this version (use --refine baseline, the default)")

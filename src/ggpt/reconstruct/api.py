@@ -213,15 +213,15 @@ def reconstruct(input: str | Path, out: str | Path, config: ReconstructConfig | 
 
 def check_options(config: ReconstructConfig) -> tuple[str, str | Path | None]:
     """The refiner and its checkpoint, checked before any stage (a missing checkpoint fails here)."""
-    from ggpt.refine.api import METHODS
+    from ggpt.refine.api import GGPT_INPUTS, METHODS
     from ggpt.weights import best_refiner, shipped_checkpoint_for
 
     method = config.refine or best_refiner()
     if method not in METHODS:
         raise ValidationError(f"--refine {method}: unknown refiner; expected one of {', '.join(METHODS)}")
     checkpoint = config.checkpoint
-    if method.startswith("ggpt"):
-        checkpoint = checkpoint or shipped_checkpoint_for("baseline" if method == "ggpt_baseline" else "prior")
+    if method in GGPT_INPUTS:
+        checkpoint = checkpoint or shipped_checkpoint_for(GGPT_INPUTS[method])
         if checkpoint is None:
             raise ValidationError(f"--refine {method} needs GGPT weights: none ship with this version and no "
                                   "--checkpoint DIR was given (use --refine baseline)")

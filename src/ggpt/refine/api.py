@@ -10,10 +10,11 @@ from torch import Tensor
 
 from ggpt.refine.align import align_prior_to_sfm, transform_maps
 from ggpt.refine.baseline import BaselineConfig, refine_baseline
-from ggpt.refine.ggpt_refiner import GGPTRefineConfig, refine_ggpt
+from ggpt.refine.ggpt_refiner import GGPT_METHODS, GGPTRefineConfig, refine_ggpt
 from ggpt.types import Prior, Reconstruction, SfMResult
 
 METHODS = ("prior", "baseline", "ggpt", "ggpt_baseline")
+GGPT_INPUTS = {m: i for i, m in GGPT_METHODS.items()}  # a GGPT refiner -> the input its network refines
 
 
 def refine(prior: Prior, sfm: SfMResult, method: str = "baseline", checkpoint: str | Path | torch.nn.Module | None = None,
@@ -47,7 +48,7 @@ def refine(prior: Prior, sfm: SfMResult, method: str = "baseline", checkpoint: s
         return refine_baseline(prior, sfm, config or BaselineConfig(), colors)
     if config is not None and not isinstance(config, GGPTRefineConfig):
         raise TypeError(f"refine: method {method!r} takes a GGPTRefineConfig, got {type(config).__name__}")
-    config = replace(config or GGPTRefineConfig(), input="baseline" if method == "ggpt_baseline" else "prior")
+    config = replace(config or GGPTRefineConfig(), input=GGPT_INPUTS[method])
     if checkpoint is None:
         raise ValueError(f"refine: method {method!r} needs a checkpoint (a folder written by "
                          "ggpt.model.checkpoint.save_checkpoint, or a GGPTNet)")

@@ -31,7 +31,7 @@ from ggpt.eval.metrics import evaluate_points
 from ggpt.eval.table import markdown_table, write_json
 from ggpt.io.scene import list_scene_dirs, read_scene
 from ggpt.refine.api import refine
-from ggpt.refine.ggpt_refiner import GGPTRefineConfig, refine_ggpt
+from ggpt.refine.ggpt_refiner import GGPT_METHODS, GGPTRefineConfig, refine_ggpt
 from ggpt.refine.synthetic_sfm import SyntheticSfMConfig, synthetic_sfm
 from ggpt.types import Scene, SfMResult
 
@@ -110,8 +110,7 @@ def ggpt_rows(scene: Scene, sfm: SfMResult, net_prior, net_baseline, config: GGP
             net.eval()
             rec = refine_ggpt(scene.prior, sfm, net, cfg, dense=baseline_points if mode == "baseline" else None)
         else:
-            method = "ggpt" if mode == "prior" else "ggpt_baseline"
-            rec = refine(scene.prior, sfm, method, checkpoint=net, config=cfg)
+            rec = refine(scene.prior, sfm, GGPT_METHODS[mode], checkpoint=net, config=cfg)
         row[f"ggpt{suffix}_scene_time_s"] = time.perf_counter() - t
         m = evaluate_points(rec.points, scene.gt)
         row.update({f"auc5_ggpt{suffix}": m["auc5"], f"auc10_ggpt{suffix}": m["auc10"]})

@@ -43,6 +43,7 @@ from ggpt.types import Prior, Reconstruction, SfMResult
 
 Net = Callable[[Tensor, Tensor, Tensor, Tensor, Tensor], tuple[Tensor, Tensor]]
 INPUTS = ("prior", "baseline")
+GGPT_METHODS = {"prior": "ggpt", "baseline": "ggpt_baseline"}  # the refiner name of the network on each input
 MERGE_BLOCK = 1 << 20  # dense points whose averaged prediction is written back at a time
 
 
@@ -197,8 +198,7 @@ def refine_ggpt(prior: Prior, sfm: SfMResult, net: Net, config: GGPTRefineConfig
         proc = network_pixels(n, h, w, config.dense_stride)
         _fill_off_grid(aligned, grid_input, out, out_conf, proc, config.dense_stride, sigma)
     colors = torch.full((n, h, w, 3), 0.5) if colors is None else colors
-    method = "ggpt" if config.input == "prior" else "ggpt_baseline"
-    return Reconstruction(out, out_conf, sfm.cameras, colors, method=method)
+    return Reconstruction(out, out_conf, sfm.cameras, colors, method=GGPT_METHODS[config.input])
 
 
 def dense_input(prior: Prior, sfm: SfMResult, mode: str = "prior") -> Tensor:

@@ -261,10 +261,12 @@ def run(args: argparse.Namespace) -> int:
     if not seqs:
         raise FileNotFoundError(f"bench scale: no <family>-<N>/0000 scene folders for {args.families} under "
                                 f"{args.data} (write them with `ggpt synth benchmark --split long --out DIR`)")
-    if args.refine.startswith("ggpt") and not args.checkpoint:
+    from ggpt.refine.api import GGPT_INPUTS
+
+    if args.refine in GGPT_INPUTS and not args.checkpoint:
         from ggpt.weights import shipped_checkpoint_for
 
-        ck = shipped_checkpoint_for("baseline" if args.refine == "ggpt_baseline" else "prior")
+        ck = shipped_checkpoint_for(GGPT_INPUTS[args.refine])
         args.checkpoint = str(ck) if ck else None
     rows: list[dict] = []
     result = {"bench": "scale", "data": str(args.data), "width": args.width, "refine": args.refine, "runs": rows,
