@@ -8,9 +8,12 @@ smaller cycle error (``ggpt.matching.stage``). For an ordered pair (i, k) with a
 
 1. warps image k into the frame of view i along P, so that what is left to find is a small,
    locally translational residual even under perspective and scale change;
-2. removes the residual's global part (the prior's camera error shifts everything alike) by phase
-   correlation of image i and the warped image k: a shift s in view i becomes P <- P + J s, with J
-   the median Jacobian of P (so P needs no extrapolation beyond the image border);
+2. removes the residual's global part (the prior's camera error shifts everything alike): the
+   shift of view k's pixels that maximises the NCC of band-passed images i and k looked up along
+   P + s, searched coarse to fine over +-48 px (``ncc_shift``; at narrow fields of view the prior's
+   warps are 30-100 px off and no flow captures that on smooth textures), or, with ``shift_search
+   = "phase"``, phase correlation of image i and the warped image k (a shift s in view i becomes
+   P <- P + J s, with J the median Jacobian of P);
 3. finds the remaining residual flow r coarse to fine and composes: T(u) = P(u + r(u));
 4. returns a photometric certainty: NCC of the windows of image i and image k sampled at T,
    times a texture weight (flat windows match anything), zero outside view k. ``match_views``
@@ -43,8 +46,18 @@ class FlowMatcherConfig:
     patch_stride: int = 4
     gd_iterations: int = 16  # gradient-descent iterations of the inverse search per patch
     variational_iterations: int = 5  # variational refinement iterations per scale
-    global_shift: bool = True  # step 2 (phase correlation) before DIS
+    global_shift: bool = True  # step 2 (a global shift of the starting warp) before DIS
+    # step 2 by a coarse-to-fine "ncc" search (``ncc_shift``) or by "phase" correlation (before 2026-12-18).
+    # Dev split, flows started from the prior and measured against the exact warps (neighbour pairs, DIS):
+    # within 2 px 6.9 -> 19.8 % (ring-8 scene 0), 45.5 -> 54.1, 40.4 -> 54.0, 14.9 -> 22.0 (scenes 1-3),
+    # indoor-8 scene 0 60.2 -> 63.5, object-8 scenes 0-1 11.5 -> 17.1 and 28.2 -> 29.7, hololens-8
+    # 59.2 -> 60.6; through the SfM stage (``ggpt bench sfm --shift-search phase|ncc``) match coverage
+    # ring-8 19.0 -> 22.5, object-8 6.5 -> 10.7, indoor-8 36.8 -> 38.0, hololens-8 57.0 -> 61.3 and pose
+    # AUC@5 after BA 90.5 -> 91.4, 75.0 -> 77.5, 95.4 -> 95.8, 75.5 -> 76.0, at the same time per pair
+    shift_search: str = "ncc"
     min_shift_response: float = 0.05  # phase-correlation peak below which the shift is not trusted
+    shift_range_px: int = 48  # "ncc": the largest shift searched (px, each axis)
+    shift_min_gain: float = 0.05  # "ncc": the NCC the shift must add to the unshifted warp's to be applied
     passes: int = 0  # re-warp along the current estimate and refine again this many extra times
     ncc_radius: int = 7  # certainty window half-size (15 x 15)
     ncc_floor: float = 0.3  # NCC at (or below) which the certainty is zero; 1 maps to one
@@ -70,6 +83,8 @@ class FlowMatcher:
     def __init__(self, config: FlowMatcherConfig | None = None) -> None:
         self.config = config or FlowMatcherConfig()
         c = self.config
+        if c.shift_search not in ("phase", "ncc"):
+            raise ValueError(f"FlowMatcherConfig.shift_search: expected 'phase' or 'ncc', got {c.shift_search!r}")
         if c.flow not in ("dis", "farneback"):
             raise ValueError(f"FlowMatcherConfig.flow: expected 'dis' or 'farneback', got {c.flow!r}")
         dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
@@ -98,7 +113,9 @@ class FlowMatcher:
             gray_a, gray_b = (enhance(f, c.noise_sigma, c.context_sigma, c.contrast_floor) for f in (fa, fb))
         else:
             gray_a, gray_b = raw_a, raw_b
-        if c.global_shift:
+        if c.global_shift and c.shift_search == "ncc":
+            warp = warp + ncc_shift(fa, fb, warp, c.shift_range_px, c.shift_min_gain)[0]
+        elif c.global_shift:
             warp = self._shift(gray_a, gray_b, warp, grid)
         for _ in range(1 + c.passes):
             residual = self._residual(gray_a, remap(gray_b, warp))
@@ -137,6 +154,81 @@ class FlowMatcher:
         x, y = warp[..., 0], warp[..., 1]
         inside = (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)
         return ((photo * texture) ** c.certainty_power * inside).astype(np.float32)
+
+
+def _band(gray: np.ndarray, scale: int) -> np.ndarray:
+    """``gray`` reduced by ``scale`` (area) and band-passed (Gaussians of 1 and 4 px there)."""
+    h, w = gray.shape
+    g = cv2.resize(gray, (max(w // scale, 1), max(h // scale, 1)), interpolation=cv2.INTER_AREA) if scale > 1 else gray
+    return (cv2.GaussianBlur(g, (0, 0), 1.0) - cv2.GaussianBlur(g, (0, 0), 4.0)).astype(np.float32)
+
+
+def _ncc_at(a: np.ndarray, b: np.ndarray, warp: np.ndarray, mask: np.ndarray, shifts: np.ndarray) -> np.ndarray:
+    """NCC between ``a[mask]`` and ``b`` looked up at ``warp[mask] + s`` for every shift s (S, 2)."""
+    x = a[mask] - a[mask].mean()
+    pts = warp[mask]  # (M, 2)
+    out = np.empty(len(shifts), dtype=np.float64)
+    for j, s in enumerate(shifts):  # one lookup of M points per shift (no full-image remap)
+        p = (pts + s).astype(np.float32)
+        y = cv2.remap(b, p[:, None, 0], p[:, None, 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[:, 0]
+        y = y - y.mean()
+        out[j] = float((x * y).sum() / np.sqrt((x * x).sum() * (y * y).sum() + 1e-12))
+    return out
+
+
+def ncc_shift(gray_i: np.ndarray, gray_k: np.ndarray, warp: np.ndarray, max_shift: int = 48,
+              min_gain: float = 0.05) -> tuple[np.ndarray, float, float]:
+    """The global shift (in view k's pixels) that best aligns image k, looked up along ``warp``, with image i.
+
+    The prior's camera error moves every pixel of view i's warp alike; at narrow fields of view
+    that is 30-100 px (dev ring-8), far beyond what a flow captures on smooth textures, and phase
+    correlation of the whole warped image does not find it there (the silhouette and the shading
+    dominate). This searches the shift directly: the NCC of band-passed images (structures of
+    4-16 px) over view i's more textured half of the pixels that land inside view k, exhaustively
+    at 1/8 resolution over +-``max_shift`` px, then at 1/4 and 1/2 around the best (small images:
+    from the level that keeps 40 px on the short side, shifts up to a third of it). The shift is
+    applied only if it raises the NCC by ``min_gain`` over the unshifted warp's at the finest level.
+
+    Args:
+        gray_i, gray_k: (H, W) float32 gray images in [0, 1]; warp: (H, W, 2) view i -> view k.
+    Returns:
+        the shift (2,) float32 (zero when not applied), the NCC without and with it.
+    """
+    h, w = gray_i.shape
+    zero = np.zeros(2, dtype=np.float32)
+    best = zero.copy()
+    base = gain = float("nan")
+    coarsest = 8  # the coarsest level keeps at least 40 px on the short side (1/8 at 388 x 518)
+    while coarsest > 1 and min(h, w) / coarsest < 40:
+        coarsest //= 2
+    max_shift = min(max_shift, min(h, w) // 3)
+    levels = [(coarsest, None)] + [(s, 1) for s in (4, 2, 1) if s < coarsest and s >= min(2, coarsest)]
+    for scale, radius in levels:
+        a, b = _band(gray_i, scale), _band(gray_k, scale)
+        hs, ws = a.shape
+        p = cv2.resize(warp, (ws, hs), interpolation=cv2.INTER_NEAREST) / scale
+        inside = (p[..., 0] >= 0) & (p[..., 0] <= ws - 1) & (p[..., 1] >= 0) & (p[..., 1] <= hs - 1)
+        if inside.sum() < 64:
+            return zero, base, gain
+        texture = cv2.GaussianBlur(a * a, (0, 0), 2.0)
+        mask = inside & (texture >= np.median(texture[inside]))
+        if radius is None:
+            r = max_shift // scale
+            grid = np.stack(np.meshgrid(np.arange(-r, r + 1), np.arange(-r, r + 1)), -1).reshape(-1, 2)
+            shifts = grid.astype(np.float32)
+        else:
+            grid = np.stack(np.meshgrid(np.arange(-radius, radius + 1), np.arange(-radius, radius + 1)), -1)
+            shifts = best / scale + grid.reshape(-1, 2).astype(np.float32)
+        last = scale == levels[-1][0]
+        if last:
+            shifts = np.concatenate([zero[None], shifts])
+        scores = _ncc_at(a, b, p, mask, shifts)
+        best = shifts[int(np.argmax(scores))] * scale
+        if last:
+            base, gain = float(scores[0]), float(scores.max())
+    if not gain >= base + min_gain:
+        return zero, base, gain
+    return best.astype(np.float32), base, gain
 
 
 def farneback_config() -> FlowMatcherConfig:

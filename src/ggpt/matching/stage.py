@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -80,6 +80,10 @@ class MatchConfig:
     farneback: FlowMatcherConfig = field(default_factory=farneback_config)
     roma_width: int = 1920  # RoMa upsampling width (supplementary C.1: full-HD inputs)
     ufm_model: str = "infinity1096/UFM-Refine"  # supplementary C.1
+
+    def with_shift_search(self, mode: str) -> "MatchConfig":
+        """The same options with both classical flows' global shift found by ``mode`` ("phase" or "ncc")."""
+        return replace(self, dis=replace(self.dis, shift_search=mode), farneback=replace(self.farneback, shift_search=mode))
 
 
 def match_views(views: Views, prior: Prior | None, config: MatchConfig | None = None) -> Matches:

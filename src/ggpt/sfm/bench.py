@@ -202,7 +202,10 @@ def run_bench(args) -> int:
     if args.data:
         from ggpt.matching import MatchConfig
 
-        scenes = bench_scenes(args.data, cfg, args.width, MatchConfig(sparse_init=args.sparse_init))
+        match = MatchConfig(sparse_init=args.sparse_init)
+        if args.shift_search:
+            match = match.with_shift_search(args.shift_search)
+        scenes = bench_scenes(args.data, cfg, args.width, match)
         rows.update(scenes)
         rows["summary"].update(scenes.get("mean", {}))
     print(markdown_table(rows))
@@ -322,4 +325,6 @@ def register_bench(sub) -> None:
     p.add_argument("--width", type=int, default=518, help="working width of the scenes (the prior's)")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     p.add_argument("--sparse-init", action="store_true", help="SIFT + PnP correction of the starting warps")
+    p.add_argument("--shift-search", choices=("phase", "ncc"), default=None,
+                   help="how the flows' starting warp is shifted globally (default: the matcher's)")
     p.set_defaults(func=run_bench)
