@@ -48,6 +48,36 @@ def test_a_round_with_enough_xs_coverage_is_the_last():
     assert len(once.rounds) == 1 and once.rounds[0]["xs_pixel_coverage"] == first["xs_pixel_coverage"]
 
 
+import pytest
+
+
+@pytest.mark.parametrize("check, reverted", [("trust_region", True), ("heldout_gain", False)])
+def test_a_later_round_that_contradicts_the_first_keeps_the_priors_cameras(monkeypatch, check, reverted):
+    import ggpt.pipeline as pl
+
+    scene = resize_scene(read_scene(sample_dir()), 259)
+    real = pl.run_sfm
+
+    def second_round_rejected(views, prior, matches, config=None, origin=None):
+        if origin is None:
+            return real(views, prior, matches, config or pl.SfMConfig())
+        # a later round: its BA rejected by ``check``, its start's cameras kept
+        res = real(views, prior, matches, pl.replace(config or pl.SfMConfig(), run_ba=False))
+        res.ba_report = {**res.ba_report, "ba_decision": "rejected", "ba_failed_check": check,
+                         "ba_reason": f"rejected by {check}"}
+        res.ba_converged = False
+        return res
+
+    monkeypatch.setattr(pl, "run_sfm", second_round_rejected)
+    g = pl.ground(scene.views, scene.prior, config=pl.GroundingConfig(rematch_px=0.0, rematch_max_coverage=100.0))
+    assert len(g.rounds) == 2 and g.rounds[0]["ba_decision"] == "accepted"
+    at_prior = torch.allclose(g.sfm.cameras.extrinsics, scene.prior.cameras.extrinsics)
+    assert at_prior == reverted and g.sfm.ba_converged == (not reverted)
+    assert g.sfm.ba_report.get("ba_contradicted", False) == reverted
+    if reverted:
+        assert "contradicts round 1" in g.sfm.ba_report["ba_reason"] and len(g.sfm.points) > 1000
+
+
 def test_grounded_start_is_on_bas_cameras_and_closer_to_the_truth():
     from ggpt.pipeline import grounded_start
     from ggpt.sfm.pipeline import run_sfm

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +34,14 @@ class GroundingConfig:
     # only added coverage (37.6 -> 45.1 %, 22.3 -> 32.8 %) for 41-54 s more matching; on ring-8 scene 1
     # (7 %) it lifted coverage to 35 % and pose AUC@5 from 73 to 91
     rematch_max_coverage: float = 15.0
+    # a later round's BA, on denser matches from a better start, is a second measurement of the same
+    # cameras: when the acceptance test rejects it for one of these checks (it turned beyond the trust
+    # region, changed the focal, made a view's held-out error grow or was vetoed by SIFT), not merely
+    # for gaining nothing, the rounds disagree and the prior's cameras are kept. Dev split: object-8
+    # scene 0 (round 1 accepted at a 5.75 deg turn, pose AUC@5 67 -> 49; round 2 turned 6.2 deg) and
+    # scene 3 with the phase-correlation start (round 2 5.02 deg, 74 -> 58) keep their priors; on
+    # every good two-round scene (ring-8 1-2, object-8 1, 6, 7) round 2 was accepted or gained nothing
+    contradicting_checks: tuple[str, ...] = ("trust_region", "focal", "view_error", "sparse_veto")
 
 
 @dataclass
@@ -84,7 +92,8 @@ def ground(views: Views, prior: Prior, match: MatchConfig | None = None, sfm: Sf
     Returns:
         Grounding; ``timings`` has ``time_matching_s`` and ``time_sfm_s`` summed over the rounds
         and ``grounding_rounds``; ``sfm.ba_report`` is the last round's and ``ba_converged`` says
-        whether any round's BA was accepted.
+        whether any round's BA was accepted and no later round contradicted it
+        (``GroundingConfig.contradicting_checks``; then the prior's cameras are kept).
     """
     match, sfm, config = match or MatchConfig(), sfm or SfMConfig(), config or GroundingConfig()
     start, rounds = prior, []
@@ -100,6 +109,20 @@ def ground(views: Views, prior: Prior, match: MatchConfig | None = None, sfm: Sf
         rep = res.ba_report
         rounds.append({"round": r, "ba_decision": rep.get("ba_decision"), "ba_reason": rep.get("ba_reason"),
                        "heldout_start_px": rep.get("heldout_prior_px"), "heldout_ba_px": rep.get("heldout_ba_px")})
+        if r and rep.get("ba_decision") == "rejected" and rep.get("ba_failed_check") in config.contradicting_checks:
+            log.warning("grounding: round %d's BA contradicts round %d's (%s); keeping the prior's cameras",
+                        r + 1, r, rep.get("ba_reason"))
+            t2 = time.perf_counter()
+            res = run_sfm(views, prior, matches, replace(sfm, run_ba=False))  # X_s on the prior's cameras
+            timings["time_sfm_s"] += time.perf_counter() - t2
+            res.ba_report = {**rep, **{k: v for k, v in res.ba_report.items() if k.startswith("time_")},
+                             "ba_decision": "rejected", "ba_contradicted": True,
+                             "ba_reason": f"round {r + 1} contradicts round {r}: {rep.get('ba_reason')}; "
+                                          "keeping the prior's cameras"}
+            rounds[-1]["reverted_to_prior"] = True
+            latest = (matches, res)
+            rounds[-1]["xs_pixel_coverage"] = float(res.guidance_mask.float().mean() * 100)
+            break
         latest = (matches, res)  # a later round starts from accepted cameras and keeps them if its BA is not
         coverage = float(res.guidance_mask.float().mean() * 100)
         rounds[-1]["xs_pixel_coverage"] = coverage
@@ -110,7 +133,8 @@ def ground(views: Views, prior: Prior, match: MatchConfig | None = None, sfm: Sf
                  "of the pixels; matching again from them", rep["heldout_prior_px"], rep["heldout_ba_px"], coverage)
         start = grounded_start(prior, res)
     matches, res = latest
-    res.ba_converged = any(x["ba_decision"] == "accepted" for x in rounds)
+    res.ba_converged = any(x["ba_decision"] == "accepted" for x in rounds) \
+        and not rounds[-1].get("reverted_to_prior", False)
     res.ba_report = {**res.ba_report, "grounding_rounds": rounds}
     timings["grounding_rounds"] = len(rounds)
     timings["matched_pairs"] = matched_pairs(matches)

@@ -74,8 +74,8 @@ def test_perturbed_cameras_are_accepted_and_exact_ones_are_not_replaced():
     assert ok and info["heldout_ba_px"] < 0.5 * info["heldout_prior_px"], reason
     # the exact cameras: nothing BA does can be 10 % better on held-out tracks with 0.3 px noise
     ba = bundle_adjust(room.cameras, points, tracks, views)
-    ok, reason, _ = accept_ba(heldout, room.cameras, ba.cameras, views)
-    assert not ok and "not 10% better" in reason
+    ok, reason, info = accept_ba(heldout, room.cameras, ba.cameras, views)
+    assert not ok and "not 10% better" in reason and info["ba_failed_check"] == "heldout_gain"
 
 
 def test_a_view_made_much_worse_is_rejected_even_if_the_median_improves():
@@ -87,7 +87,7 @@ def test_a_view_made_much_worse_is_rejected_even_if_the_median_improves():
     bad.extrinsics[5] = perturb_cameras(room.cameras.subset([5]), rot_deg=3.0, trans=0.0, seed=7).extrinsics[0]
     ok, reason, info = accept_ba(heldout, prior, bad, views, AcceptanceConfig(min_gain=0.1))
     assert info["heldout_prior_px"] > 1.1 * info["heldout_ba_px"]  # the median alone would accept it
-    assert not ok and reason.startswith("view 5"), reason
+    assert not ok and reason.startswith("view 5") and info["ba_failed_check"] == "view_error", reason
 
 
 def test_near_degenerate_ba_improves_held_out_error_or_keeps_the_prior():
@@ -136,10 +136,12 @@ def test_ba_that_leaves_the_trust_region_around_the_prior_is_rejected():
     far.extrinsics[2] = perturb_cameras(room.cameras.subset([2]), rot_deg=12.0, trans=0.0, seed=3).extrinsics[0]
     ok, reason, info = accept_ba(heldout, prior, far, views)
     assert not ok and "relative rotation" in reason and info["ba_rotation_change_deg"] > 10
+    assert info["ba_failed_check"] == "trust_region"
     zoomed = perturb_cameras(room.cameras, rot_deg=0.0, trans=0.0)
     zoomed.intrinsics[:, :2, :2] *= 1.2
     ok, reason, info = accept_ba(heldout, prior, zoomed, views)
     assert not ok and "focal" in reason and abs(info["ba_focal_change"] - 0.2) < 0.01
+    assert info["ba_failed_check"] == "focal"
 
 
 def _slow_symmetric_epipolar(pa, pb, F):

@@ -292,7 +292,8 @@ def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int
     Returns:
         accepted, a one-line reason, and the numbers behind it (``heldout_prior_px``,
         ``heldout_ba_px``, ``heldout_tracks``, ``worst_view``, ``worst_view_prior_px``, ``worst_view_ba_px``,
-        ``ba_move_confirmed``); when particular views failed (a view's error grew, or the views of
+        ``ba_move_confirmed``, and for a rejection ``ba_failed_check``: "trust_region", "focal",
+        "too_few_heldout", "heldout_gain", "view_error" or "sparse_veto"); when particular views failed (a view's error grew, or the views of
         the pairs that turned too far), ``blamed_views`` lists them.
     """
     if evidence is not None:  # computed at most once here, only when a test below needs it
@@ -308,6 +309,7 @@ def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int
         iu, ju = torch.triu_indices(len(views), len(views), offset=1)
         moved = [(views[int(a)], views[int(b)]) for a, b, r in zip(iu, ju, rot)
                  if float(r) > config.max_rotation_change_deg]
+        info["ba_failed_check"] = "trust_region"
         if evidence is None or move > config.confirmed_rotation_change_deg:
             info["blamed_views"] = cover_views(moved)
             return False, beyond, info
@@ -317,15 +319,18 @@ def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int
             info["blamed_views"] = [int(more["unconfirmed_view"])] if "unconfirmed_view" in more else cover_views(moved)
             return False, f"{beyond}, not confirmed: {why}", info
     if focal > config.max_focal_change:
+        info["ba_failed_check"] = "focal"
         return False, f"BA changed a focal length by {focal:.1%} (more than {config.max_focal_change:.0%})", info
     before, after = held_out_error(tracks, prior, views), held_out_error(tracks, adjusted, views)
     both = torch.isfinite(before.per_track) & torch.isfinite(after.per_track)
     info["heldout_tracks"] = float(both.sum())
     if int(both.sum()) < config.min_tracks:
+        info["ba_failed_check"] = "too_few_heldout"
         return False, f"only {int(both.sum())} held-out tracks to judge BA by (need {config.min_tracks})", info
     e0, e1 = float(before.per_track[both].median()), float(after.per_track[both].median())
     info.update(heldout_prior_px=e0, heldout_ba_px=e1)
     if not e1 <= (1.0 - config.min_gain) * e0:
+        info["ba_failed_check"] = "heldout_gain"
         return False, (f"held-out reprojection error {e0:.3g} px -> {e1:.3g} px: not {config.min_gain:.0%} "
                        "better than the prior's cameras"), info
     limit = config.view_ratio * before.per_view + config.view_slack_px
@@ -334,6 +339,7 @@ def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int
     info.update(worst_view=float(v), worst_view_prior_px=float(before.per_view[v]),
                 worst_view_ba_px=float(after.per_view[v]))
     if float(worse[v]) > 0:
+        info["ba_failed_check"] = "view_error"
         info["blamed_views"] = torch.nonzero(worse > 0, as_tuple=True)[0].tolist()
         return False, (f"view {v}: held-out error {float(before.per_view[v]):.3g} px -> "
                        f"{float(after.per_view[v]):.3g} px"), info
@@ -341,9 +347,11 @@ def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int
         vetoed, more = sparse_veto(evidence(), prior, adjusted, views, config)
         info.update(more)
         if vetoed:
+            info["ba_failed_check"] = "sparse_veto"
             info["blamed_views"] = vetoed
             return False, (f"view {int(more['sparse_worst_view'])}: sparse epipolar distance "
                            f"{more['sparse_worst_prior_px']:.3g} px -> {more['sparse_worst_ba_px']:.3g} px "
                            "(SIFT matches BA never saw)"), info
+    info.pop("ba_failed_check", None)  # a confirmed turn
     confirmed = f" ({move:.3g} deg turn confirmed by sparse matches)" if info.get("ba_move_confirmed") else ""
     return True, f"held-out reprojection error {e0:.3g} px -> {e1:.3g} px{confirmed}", info
