@@ -174,9 +174,9 @@ def test_the_trust_region_is_wider_where_the_surface_has_depth_relief(monkeypatc
     monkeypatch.setattr(sp, "accept_ba", spy_accept)
     room = box_room(6, 96, 72, noise_px=0.2)
     prior = room.prior(perturb_cameras(room.cameras, 1.0, 0.05), point_noise=0.05)
-    run_sfm(room.views, prior, room.matches)  # the room's walls are shallow (relief 0.26): 4.5 deg
+    run_sfm(room.views, prior, room.matches)  # the room's walls are shallow (relief 0.26): 6 deg
     run_sfm(room.views, prior, room.matches, SfMConfig(deep_min_relief=0.2))  # deep enough: 10 deg
-    assert seen == [4.5, 10.0]
+    assert seen == [6.0, 10.0]
 
 
 def test_the_focal_is_free_only_where_the_caller_the_field_of_view_and_the_relief_allow_it():

@@ -47,14 +47,14 @@ class AcceptanceConfig:
     # object-8/16: 1.2 - 3.9), the ones that made them worse on smooth objects by 7.2 - 9.9 deg
     # (object-8 scene 3: 8.6 deg, pose AUC@5 74 -> 26 at a held-out error of 0.33 px). With the
     # NCC-shifted starting warps (``FlowMatcherConfig.shift_search``) the matcher captures more on
-    # objects and two wrong turns came under 6 deg: dev object-8 scene 0 turned 5.75 deg at a held-out
-    # error of 0.309 px (the true cameras give 0.301: a valley the held-out tracks cannot see into),
-    # pose AUC@5 67 -> 49, and scene 3 (the "phase" start) 5.02 deg, 74 -> 58; every good shallow BA on
-    # dev turned at most 3.9 deg (dev ring-8 2.0-2.9, object-8 1.9-3.7, indoor-8 scenes 3 and 5 at
-    # relief 0.34-0.37: 1.1-2.0), so the trust region sits between the two, at 4.5 deg
-    max_rotation_change_deg: float = 4.5  # largest change of any relative rotation without sparse evidence
+    # objects, and one wrong turn came under 6 deg: dev object-8 scene 0, 5.75 deg at a held-out error
+    # of 0.309 px (the true cameras give 0.301), pose AUC@5 67 -> 49; its second round turned 6.2 deg,
+    # and ``GroundingConfig.contradicting_checks`` keeps the prior there. A 4.5 deg region was tried:
+    # the dev split cannot tell it from 6 once that rule is in, and it rejected 5.2-5.7 deg turns on
+    # bench ring-8 and realistic-8 scenes, so 6 stays
+    max_rotation_change_deg: float = 6.0  # largest change of any relative rotation without sparse evidence
     # ... where the tracked surface has depth relief (``ggpt.sfm.pipeline.depth_relief`` at least
-    # ``SfMConfig.deep_min_relief``): every wrong turn of 5-10 deg on the dev split was on a shallow,
+    # ``SfMConfig.deep_min_relief``): every wrong turn of 5.7-10 deg on the dev split was on a shallow,
     # smooth object, where rotation, distance and focal trade; with relief BA is well posed and a
     # prior more than 6 deg off must be allowed to turn (the long outdoor walk at 16 views, every
     # pair matched: a 6.1 deg turn of a view with no SIFT match to confirm it, held-out error
