@@ -1,10 +1,11 @@
+import pytest
 """Import of the real hololens-000 RGB-D sequence."""
 
 import torch
 
 from ggpt.io.scene import read_scene
 from ggpt.synth.correspondence import gt_correspondences
-from ggpt.synth.importer import import_sequence, load_window, window_starts
+from ggpt.synth.importer import dev_window_starts, import_sequence, load_window, window_starts
 
 
 def test_window_starts():
@@ -33,3 +34,25 @@ def test_import_writes_readable_scenes(hololens_dir, tmp_path):
     scene = read_scene(written[0], target_width=128)
     assert scene.prior is not None and scene.gt is not None and len(scene) == 2
     assert (scene.gt.depths == 0).any()  # evaluation keeps only valid ground truth
+
+
+@pytest.mark.parametrize("total, n, stride", [(125, 8, 1), (125, 4, 1), (125, 16, 1), (300, 8, 2), (40, 4, 1)])
+def test_dev_windows_share_no_frame_with_the_evaluation_windows(total, n, stride):
+    bench = window_starts(total, n, stride, 8)
+    used = {s + k * stride for s in bench for k in range(n)}  # the slow, obvious way: every frame they use
+    dev = dev_window_starts(total, n, stride, 8)
+    for s in dev:
+        frames = {s + k * stride for k in range(n)}
+        assert not frames & used and max(frames) < total
+    assert len(set(dev)) == len(dev) <= 8
+    # one window in every gap of unused frames long enough for it
+    gaps, run = [], 0
+    for f in range(total + 1):
+        if f < total and f not in used:
+            run += 1
+        else:
+            gaps.append(run)
+            run = 0
+    assert len(dev) == min(8, sum(g >= (n - 1) * stride + 1 for g in gaps))
+    if (total, n, stride) == (125, 8, 1):
+        assert dev == [8, 25, 41, 58, 75, 92, 108]

@@ -226,11 +226,12 @@ def benchmark_jobs(out: Path, sequences: int, hololens: Path | None, families=No
     jobs = [Job(f, n, i, str(out / f"{f}-{n}" / f"{i:04d}"), split=stream) for n in sorted(view_counts, reverse=True)
             for f in families for i in range(sequences)]
     if hololens is not None and split in STREAMS:
-        from ggpt.synth.importer import read_rgbd, window_starts
+        from ggpt.synth.importer import dev_window_starts, read_rgbd, window_starts
 
         total = len(read_rgbd(hololens)[0])
+        starts = dev_window_starts if split == "dev" else window_starts  # dev: frames the evaluation never uses
         for n in view_counts:
-            for i, s in enumerate(window_starts(total, n, 1, sequences)):
+            for i, s in enumerate(starts(total, n, 1, sequences)):
                 jobs.append(Job("hololens", n, i, str(out / f"hololens-{n}" / f"{s:05d}"), str(hololens), s, 1))
     return jobs
 

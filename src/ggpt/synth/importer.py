@@ -78,6 +78,21 @@ def window_starts(total: int, num_views: int, stride: int, count: int) -> list[i
     return sorted(set(int(round(x)) for x in np.linspace(0, last, count)))
 
 
+def dev_window_starts(total: int, num_views: int, stride: int, count: int) -> list[int]:
+    """First frames of windows that share no frame with the evaluation's ``window_starts`` windows.
+
+    One window in the middle of each gap between two evaluation windows that is long enough for it,
+    at most ``count`` (with 125 frames and 8-view windows: 7 windows, frames 8-15, 25-32, ...). The
+    tuning split must not see the frames it is later measured on.
+    """
+    span = (num_views - 1) * stride + 1
+    bench = window_starts(total, num_views, stride, count)
+    free_from = [0] + [s + span for s in bench]  # first frame of each gap
+    free_to = bench + [total]  # first frame after it
+    out = [lo + (hi - lo - span) // 2 for lo, hi in zip(free_from, free_to) if hi - lo >= span]
+    return out[:count]
+
+
 def import_sequence(root: str | Path, out: str | Path, num_views: int, stride: int = 1, count: int = 8,
                     profiles: tuple[str, ...] = tuple(PROFILES), width: int = WORKING_WIDTH) -> list[Path]:
     """Write ``count`` windows of an RGB-D sequence as scene folders ``out/<first frame>`` with priors."""
