@@ -37,7 +37,7 @@ class GroundingConfig:
     # a later round's BA, on denser matches from a better start, is a second measurement of the same
     # cameras: when the acceptance test rejects it for one of these checks (it turned beyond the trust
     # region, changed the focal, made a view's held-out error grow or was vetoed by SIFT), not merely
-    # for gaining nothing, the rounds disagree and the prior's cameras are kept. Dev split: object-8
+    # for gaining nothing, the rounds disagree and the prior's cameras are kept. Dev split (NCC start): object-8
     # scene 0 (round 1 accepted at a 5.75 deg turn, pose AUC@5 67 -> 49; round 2 turned 6.2 deg) keeps
     # its prior; on every good two-round dev scene (ring-8 1-2, object-8 1, 3, 6, 7) round 2 was
     # accepted or gained nothing. (Found while reading why bench object-8 scenes 1 and 6 lost 26 and

@@ -8,12 +8,11 @@ smaller cycle error (``ggpt.matching.stage``). For an ordered pair (i, k) with a
 
 1. warps image k into the frame of view i along P, so that what is left to find is a small,
    locally translational residual even under perspective and scale change;
-2. removes the residual's global part (the prior's camera error shifts everything alike): the
-   shift of view k's pixels that maximises the NCC of band-passed images i and k looked up along
-   P + s, searched coarse to fine over +-48 px (``ncc_shift``; at narrow fields of view the prior's
-   warps are 30-100 px off and no flow captures that on smooth textures), or, with ``shift_search
-   = "phase"``, phase correlation of image i and the warped image k (a shift s in view i becomes
-   P <- P + J s, with J the median Jacobian of P);
+2. removes the residual's global part (the prior's camera error shifts everything alike) by phase
+   correlation of image i and the warped image k: a shift s in view i becomes P <- P + J s, with J
+   the median Jacobian of P; or, with ``shift_search = "ncc"``, by the shift of view k's pixels that
+   maximises the NCC of band-passed images i and k looked up along P + s, searched coarse to fine
+   over +-48 px (``ncc_shift``: at narrow fields of view the prior's warps are 30-100 px off);
 3. finds the remaining residual flow r coarse to fine and composes: T(u) = P(u + r(u));
 4. returns a photometric certainty: NCC of the windows of image i and image k sampled at T,
    times a texture weight (flat windows match anything), zero outside view k. ``match_views``
@@ -47,14 +46,16 @@ class FlowMatcherConfig:
     gd_iterations: int = 16  # gradient-descent iterations of the inverse search per patch
     variational_iterations: int = 5  # variational refinement iterations per scale
     global_shift: bool = True  # step 2 (a global shift of the starting warp) before DIS
-    # step 2 by a coarse-to-fine "ncc" search (``ncc_shift``) or by "phase" correlation (before 2026-12-18).
-    # Dev split, flows started from the prior and measured against the exact warps (neighbour pairs, DIS):
-    # within 2 px 6.9 -> 19.8 % (ring-8 scene 0), 45.5 -> 54.1, 40.4 -> 54.0, 14.9 -> 22.0 (scenes 1-3),
-    # indoor-8 scene 0 60.2 -> 63.5, object-8 scenes 0-1 11.5 -> 17.1 and 28.2 -> 29.7, hololens-8
-    # 59.2 -> 60.6; through the SfM stage (``ggpt bench sfm --shift-search phase|ncc``) match coverage
-    # ring-8 19.0 -> 22.5, object-8 6.5 -> 10.7, indoor-8 36.8 -> 38.0, hololens-8 57.0 -> 61.3 and pose
-    # AUC@5 after BA 90.5 -> 91.4, 75.0 -> 77.5, 95.4 -> 95.8, 75.5 -> 76.0, at the same time per pair
-    shift_search: str = "ncc"
+    # step 2 by "phase" correlation (default) or by a coarse-to-fine "ncc" search (``ncc_shift``). Dev
+    # split, flows started from the prior and measured against the exact warps (neighbour pairs, DIS):
+    # "ncc" puts 6.9 -> 19.8 % within 2 px (ring-8 scene 0), 45.5 -> 54.1, 40.4 -> 54.0, 14.9 -> 22.0
+    # (scenes 1-3), indoor-8 scene 0 60.2 -> 63.5, object-8 scenes 0-1 11.5 -> 17.1 and 28.2 -> 29.7,
+    # at the same time per pair. It is not the default: every split's bench (``ggpt bench sfm
+    # --shift-search ncc``, README "Grounding") gained match coverage and most gained pose AUC@5 (ring-8
+    # 68.8 -> 74.5, hololens-8 75.4 -> 76.0), but with more matches BA ran on more smooth objects and
+    # six scenes ended more than 5 below their prior (object-4 twice, object-8, ring-4, realistic-4,
+    # hololens-4), object-4's mean 3.3 below it
+    shift_search: str = "phase"
     min_shift_response: float = 0.05  # phase-correlation peak below which the shift is not trusted
     shift_range_px: int = 48  # "ncc": the largest shift searched (px, each axis)
     shift_min_gain: float = 0.05  # "ncc": the NCC the shift must add to the unshifted warp's to be applied

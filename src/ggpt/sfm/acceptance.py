@@ -46,8 +46,8 @@ class AcceptanceConfig:
     # better turned relative rotations by at most 3.9 deg (indoor-8, outdoor-8, hololens-8, ring-8,
     # object-8/16: 1.2 - 3.9), the ones that made them worse on smooth objects by 7.2 - 9.9 deg
     # (object-8 scene 3: 8.6 deg, pose AUC@5 74 -> 26 at a held-out error of 0.33 px). With the
-    # NCC-shifted starting warps (``FlowMatcherConfig.shift_search``) the matcher captures more on
-    # objects, and one wrong turn came under 6 deg: dev object-8 scene 0, 5.75 deg at a held-out error
+    # NCC-shifted starting warps (``FlowMatcherConfig.shift_search = "ncc"``) the matcher captures
+    # more on objects, and one wrong turn came under 6 deg: dev object-8 scene 0, 5.75 deg at a held-out error
     # of 0.309 px (the true cameras give 0.301), pose AUC@5 67 -> 49; its second round turned 6.2 deg,
     # and ``GroundingConfig.contradicting_checks`` keeps the prior there. A 4.5 deg region was tried:
     # the dev split cannot tell it from 6 once that rule is in, and it rejected 5.2-5.7 deg turns on
