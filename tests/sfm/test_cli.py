@@ -51,16 +51,18 @@ def test_ggpt_sfm_partners_default_is_the_match_config_default(monkeypatch, tmp_
     seen = []
 
     def fake_ground(views, prior, match, config):
-        seen.append((match.partners, match.pair_degree))
+        seen.append((match.partners, match.pair_degree, match.dis.shift_search, match.farneback.shift_search))
         raise RuntimeError("stop after the configuration")
 
     monkeypatch.setattr(ggpt.pipeline, "ground", fake_ground)
     room = box_room(2, 32, 24)
     scene = Scene(room.views, prior=room.prior(room.cameras))
     write_scene(scene, tmp_path / "scene")
-    default = MatchConfig()
-    cases = (([], (default.partners, default.pair_degree)), (["--partners", "3"], (3, default.pair_degree)),
-             (["--pair-degree", "bounded"], (default.partners, "bounded")))
+    d = MatchConfig()
+    shift = (d.dis.shift_search, d.farneback.shift_search)
+    cases = (([], (d.partners, d.pair_degree, *shift)), (["--partners", "3"], (3, d.pair_degree, *shift)),
+             (["--pair-degree", "bounded"], (d.partners, "bounded", *shift)),
+             (["--shift-search", "ncc"], (d.partners, d.pair_degree, "ncc", "ncc")))
     for extra, expected in cases:
         with pytest.raises(RuntimeError, match="stop after the configuration"):
             main(["sfm", str(tmp_path / "scene"), "--out", str(tmp_path / "out"), "--width", "32", *extra])

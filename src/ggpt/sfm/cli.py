@@ -30,6 +30,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--second", default=None, help="a second matcher to ensemble with")
     p.add_argument("--sparse-init", action="store_true",
                    help="correct the prior's starting warps by SIFT matches + PnP first (ggpt.matching.sparse)")
+    p.add_argument("--shift-search", choices=["phase", "ncc"], default=None,
+                   help="how the flows' starting warp is shifted globally: phase correlation (default) or an NCC "
+                        "search over +-48 px (narrow fields of view; README, Grounding)")
     p.add_argument("--pairs", choices=["auto", "all"], default="auto",
                    help="auto: each view matched to its --partners best views by the prior's co-visibility "
                         "(every pair up to 8 views); all: every pair")
@@ -70,6 +73,8 @@ def run(args: argparse.Namespace) -> int:
         match.partners = args.partners
     if args.pair_degree is not None:
         match.pair_degree = args.pair_degree
+    if args.shift_search is not None:
+        match = match.with_shift_search(args.shift_search)
     g = ground(scene.views, scene.prior, match, config)
     res, t_match = g.sfm, g.timings["time_matching_s"]
     total = t_match + g.timings["time_sfm_s"]  # matching + BA + DLT + guidance, like ``ggpt bench sfm``
