@@ -116,8 +116,7 @@ def ground(views: Views, prior: Prior, match: MatchConfig | None = None, sfm: Sf
             t2 = time.perf_counter()
             res = run_sfm(views, prior, matches, replace(sfm, run_ba=False))  # X_s on the prior's cameras
             timings["time_sfm_s"] += time.perf_counter() - t2
-            res.ba_report = {**rep, **{k: v for k, v in res.ba_report.items() if k.startswith("time_")},
-                             "ba_decision": "rejected", "ba_contradicted": True,
+            res.ba_report = {**rep, "ba_decision": "rejected", "ba_contradicted": True,
                              "ba_reason": f"round {r + 1} contradicts round {r}: {rep.get('ba_reason')}; "
                                           "keeping the prior's cameras"}
             rounds[-1]["reverted_to_prior"] = True

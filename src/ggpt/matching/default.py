@@ -203,7 +203,7 @@ def ncc_shift(gray_i: np.ndarray, gray_k: np.ndarray, warp: np.ndarray, max_shif
     while coarsest > 1 and min(h, w) / coarsest < 40:
         coarsest //= 2
     max_shift = min(max_shift, min(h, w) // 3)
-    levels = [(coarsest, None)] + [(s, 1) for s in (4, 2, 1) if s < coarsest and s >= min(2, coarsest)]
+    levels = [(coarsest, None)] + [(s, 1) for s in (4, 2) if s < coarsest]
     for scale, radius in levels:
         a, b = _band(gray_i, scale), _band(gray_k, scale)
         hs, ws = a.shape

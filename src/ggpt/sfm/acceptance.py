@@ -309,13 +309,13 @@ def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int
         iu, ju = torch.triu_indices(len(views), len(views), offset=1)
         moved = [(views[int(a)], views[int(b)]) for a, b, r in zip(iu, ju, rot)
                  if float(r) > config.max_rotation_change_deg]
-        info["ba_failed_check"] = "trust_region"
         if evidence is None or move > config.confirmed_rotation_change_deg:
-            info["blamed_views"] = cover_views(moved)
+            info.update(blamed_views=cover_views(moved), ba_failed_check="trust_region")
             return False, beyond, info
         ok, why, more = confirm_move(evidence(), origin, adjusted, moved, config, held)
         info.update(more, ba_move_confirmed=float(ok))
         if not ok:  # the view that could not be confirmed keeps its prior pose on a retry
+            info["ba_failed_check"] = "trust_region"
             info["blamed_views"] = [int(more["unconfirmed_view"])] if "unconfirmed_view" in more else cover_views(moved)
             return False, f"{beyond}, not confirmed: {why}", info
     if focal > config.max_focal_change:
@@ -352,6 +352,5 @@ def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int
             return False, (f"view {int(more['sparse_worst_view'])}: sparse epipolar distance "
                            f"{more['sparse_worst_prior_px']:.3g} px -> {more['sparse_worst_ba_px']:.3g} px "
                            "(SIFT matches BA never saw)"), info
-    info.pop("ba_failed_check", None)  # a confirmed turn
     confirmed = f" ({move:.3g} deg turn confirmed by sparse matches)" if info.get("ba_move_confirmed") else ""
     return True, f"held-out reprojection error {e0:.3g} px -> {e1:.3g} px{confirmed}", info
