@@ -109,7 +109,9 @@ def ground(views: Views, prior: Prior, match: MatchConfig | None = None, sfm: Sf
         timings["time_sfm_s"] += time.perf_counter() - t1
         rep = res.ba_report
         rounds.append({"round": r, "ba_decision": rep.get("ba_decision"), "ba_reason": rep.get("ba_reason"),
-                       "heldout_start_px": rep.get("heldout_prior_px"), "heldout_ba_px": rep.get("heldout_ba_px")})
+                       "heldout_start_px": rep.get("heldout_prior_px"), "heldout_ba_px": rep.get("heldout_ba_px"),
+                       "ba_rotation_change_deg": rep.get("ba_rotation_change_deg"),
+                       "ba_depth_relief": rep.get("ba_depth_relief")})
         if r and rep.get("ba_decision") == "rejected" and rep.get("ba_failed_check") in config.contradicting_checks:
             log.warning("grounding: round %d's BA contradicts round %d's (%s); keeping the prior's cameras",
                         r + 1, r, rep.get("ba_reason"))

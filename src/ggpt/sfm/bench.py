@@ -235,6 +235,9 @@ def bench_scenes(root: str | Path, config, width: int = 518, match=None) -> dict
                "ba_tracks": rep.get("ba_tracks"), "grounding_rounds": g.timings["grounding_rounds"], "ba_weak_views": len(rep.get("ba_weak_views", [])),
                "ba_depth_relief": rep.get("ba_depth_relief"), "ba_rotation_change_deg": rep.get("ba_rotation_change_deg"),
                "ba_held_back": len(rep.get("ba_held_back_views", [])),
+               "ba_rounds": ", ".join(f"{r['ba_decision']} {r['ba_rotation_change_deg']:.2f} deg"
+                                      if isinstance(r.get("ba_rotation_change_deg"), float) else str(r["ba_decision"])
+                                      for r in g.rounds),
                "ba_heldout_prior_px": rep.get("heldout_prior_px"), "ba_heldout_px": rep.get("heldout_ba_px"),
                "num_points": len(res.points), "xs_obs_per_point": len(res.obs_point) / max(len(res.points), 1),
                "guided_fraction": float(res.guidance_mask.float().mean()), **pair_counts(matches, config)}
