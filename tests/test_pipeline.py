@@ -1,5 +1,6 @@
 """The whole chain on the embedded sample scene, at half width so it runs in seconds."""
 
+import pytest
 import torch
 
 from ggpt.commands.demo import sample_dir
@@ -46,9 +47,6 @@ def test_a_round_with_enough_xs_coverage_is_the_last():
     once = ground(scene.views, scene.prior,
                   config=GroundingConfig(rematch_px=0.0, rematch_max_coverage=first["xs_pixel_coverage"] - 1e-3))
     assert len(once.rounds) == 1 and once.rounds[0]["xs_pixel_coverage"] == first["xs_pixel_coverage"]
-
-
-import pytest
 
 
 @pytest.mark.parametrize("check, reverted", [("trust_region", True), ("heldout_gain", False)])

@@ -112,7 +112,9 @@ def ground(views: Views, prior: Prior, match: MatchConfig | None = None, sfm: Sf
                        "heldout_start_px": rep.get("heldout_prior_px"), "heldout_ba_px": rep.get("heldout_ba_px"),
                        "ba_rotation_change_deg": rep.get("ba_rotation_change_deg"),
                        "ba_depth_relief": rep.get("ba_depth_relief")})
-        if r and rep.get("ba_decision") == "rejected" and rep.get("ba_failed_check") in config.contradicting_checks:
+        contradicted = bool(r) and rep.get("ba_decision") == "rejected" \
+            and rep.get("ba_failed_check") in config.contradicting_checks
+        if contradicted:
             log.warning("grounding: round %d's BA contradicts round %d's (%s); keeping the prior's cameras",
                         r + 1, r, rep.get("ba_reason"))
             t2 = time.perf_counter()
@@ -122,13 +124,10 @@ def ground(views: Views, prior: Prior, match: MatchConfig | None = None, sfm: Sf
                              "ba_reason": f"round {r + 1} contradicts round {r}: {rep.get('ba_reason')}; "
                                           "keeping the prior's cameras"}
             rounds[-1]["reverted_to_prior"] = True
-            latest = (matches, res)
-            rounds[-1]["xs_pixel_coverage"] = float(res.guidance_mask.float().mean() * 100)
-            break
         latest = (matches, res)  # a later round starts from accepted cameras and keeps them if its BA is not
         coverage = float(res.guidance_mask.float().mean() * 100)
         rounds[-1]["xs_pixel_coverage"] = coverage
-        if not res.ba_converged or not rep.get("heldout_prior_px", 0.0) > config.rematch_px \
+        if contradicted or not res.ba_converged or not rep.get("heldout_prior_px", 0.0) > config.rematch_px \
                 or coverage > config.rematch_max_coverage:
             break
         log.info("grounding: BA moved the cameras %.3g px -> %.3g px on held-out tracks and X_s covers %.3g %% "

@@ -1,6 +1,6 @@
-import pytest
 """Import of the real hololens-000 RGB-D sequence."""
 
+import pytest
 import torch
 
 from ggpt.io.scene import read_scene

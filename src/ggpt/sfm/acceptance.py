@@ -293,8 +293,9 @@ def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int
         accepted, a one-line reason, and the numbers behind it (``heldout_prior_px``,
         ``heldout_ba_px``, ``heldout_tracks``, ``worst_view``, ``worst_view_prior_px``, ``worst_view_ba_px``,
         ``ba_move_confirmed``, and for a rejection ``ba_failed_check``: "trust_region", "focal",
-        "too_few_heldout", "heldout_gain", "view_error" or "sparse_veto"); when particular views failed (a view's error grew, or the views of
-        the pairs that turned too far), ``blamed_views`` lists them.
+        "too_few_heldout", "heldout_gain", "view_error" or "sparse_veto"); when particular views
+        failed (a view's error grew, or the views of the pairs that turned too far), ``blamed_views``
+        lists them.
     """
     if evidence is not None:  # computed at most once here, only when a test below needs it
         evidence = functools.cache(evidence)

@@ -233,7 +233,8 @@ def bench_scenes(root: str | Path, config, width: int = 518, match=None) -> dict
                "ba_accepted": float(res.ba_converged), "ba_decision": rep.get("ba_decision"),
                "ba_reason": rep.get("ba_reason"), "ba_obs_per_track": rep.get("ba_obs_per_track"),
                "ba_tracks": rep.get("ba_tracks"), "grounding_rounds": g.timings["grounding_rounds"], "ba_weak_views": len(rep.get("ba_weak_views", [])),
-               "ba_depth_relief": rep.get("ba_depth_relief"), "ba_focal": rep.get("ba_focal"), "ba_rotation_change_deg": rep.get("ba_rotation_change_deg"),
+               "ba_depth_relief": rep.get("ba_depth_relief"), "ba_focal": rep.get("ba_focal"),
+               "ba_rotation_change_deg": rep.get("ba_rotation_change_deg"),
                "ba_held_back": len(rep.get("ba_held_back_views", [])),
                "ba_rounds": ", ".join(f"{r['ba_decision']} {r['ba_rotation_change_deg']:.2f} deg"
                                       if isinstance(r.get("ba_rotation_change_deg"), float) else str(r["ba_decision"])
