@@ -17,6 +17,7 @@ import numpy as np
 from ggpt.io.ply import write_ply
 from ggpt.matching import MatchConfig, match_views
 from ggpt.refine.api import refine
+from ggpt.refine.baseline import BaselineConfig
 from ggpt.sfm import SfMConfig, run_sfm
 from ggpt.types import Matches, Prior, Reconstruction, SfMResult, Views
 
@@ -154,7 +155,8 @@ def grounded_start(prior: Prior, sfm: SfMResult) -> Prior:
     fields of view the prior's depth errors alone move the warps by 4-19 px (dev ring-8 scene 1;
     9-48 px with the prior's cameras); the baseline refinement under X_s brings them to 1-2 px.
     """
-    rec = refine(prior, sfm, method="baseline")
+    # the unweighted field, as measured for the grounding table: the start follows X_s all the way
+    rec = refine(prior, sfm, method="baseline", config=BaselineConfig(precision=False))
     return Prior(rec.points, prior.conf, rec.cameras, source=prior.source)
 
 

@@ -15,7 +15,11 @@ Three steps, each vectorised over pixels (Python loops only over views and a few
    from any link keep their aligned prior. Links whose residual disagrees with the leave-one-out
    field of their neighbours by more than ``trim_mad`` robust sigmas are dropped first (outliers of
    X_s). Linked pixels get the smoothed field too, not their raw guidance: it averages the guidance
-   noise.
+   noise. With ``precision`` (the default) the links are weighed by how well X_s is triangulated
+   there against how good the prior is (``ErrorModel``): a link's variance grows as 1 / sin^2 of its
+   rays' angle, the links' mean is precision-weighted and the share is scaled by p / (p + p_prior).
+   Narrow-angle links (far or seen by near views only) are often worse than a good prior (dev
+   indoor-8 with the pi3 prior: 4-9 cm median error at 3-8 deg against the prior's 1.7 cm).
 
 σ and the outlier floors scale with the scene radius R = 3 std(X_s) (see ``patches.scene_std``), so
 the refiner does not depend on the prior's unit.
@@ -24,7 +28,9 @@ Memory, beyond the inputs, for N views of H x W with L linked pixels: the output
 (points and ``conf``; 12 more for mid-grey colours when none are given), 8 L for the alignment's
 random draw (``align.sample_linked``), and one view at a time: its linked pixels, the KD-tree of at
 most ``max_field_links`` links and the field on the coarse grid, about 250 H W bytes (50 MB at
-518 x 388). At 100 views of 518 x 388 with half the pixels linked: 0.32 + 0.08 + 0.05 GB. (Before
+518 x 388). The error model adds 12 N H W bytes (its per-pixel q and, while it is built, the
+sums) and a 200k-link sample. At 100 views of 518 x 388 with half the pixels linked: 0.32 + 0.08 +
+0.05 GB, and 0.24 GB for the model. (Before
 the streaming rewrite the alignment copied the linked pixels, 32 L, and the similarity made 24 N H W
 of temporaries.)
 """
@@ -41,7 +47,7 @@ from ggpt.geometry.align import apply_sim3
 from ggpt.refine.align import align_prior_to_sfm, robust_umeyama, transform_maps
 from ggpt.refine.patches import scene_std
 from ggpt.refine.upsample import joint_bilateral_upsample
-from ggpt.types import Prior, Reconstruction, SfMResult
+from ggpt.types import Cameras, Prior, Reconstruction, SfMResult
 
 
 @dataclass
@@ -63,6 +69,16 @@ class BaselineConfig:
     field: bool = True  # step 3 on / off
     query_stride: int = 2  # the field is evaluated every ``query_stride`` pixels, then upsampled (joint bilateral)
     max_field_links: int = 30_000  # links per view the field uses (a random subset beyond that, for speed)
+    # weigh the links by X_s's triangulation precision against the prior's (``ErrorModel``). Dev split, mean
+    # AUC@5 (cached SfM X_s) without -> with it: indoor-8 vggt 58.47 -> 61.52, pi3 67.43 -> 72.83 (all 8
+    # scenes above the prior, 7 before), object-8 40.24 -> 41.52, hololens-8 29.57 -> 31.60, dev16
+    # outdoor-8 (16 scenes) 22.43 -> 22.70; worst scene -1.9 (outdoor), -0.9 elsewhere
+    precision: bool = True
+    # alpha <= (cap x the median reprojection error)^2 (``error_model``). Dev, as above, cap 0.5 / 0.75 /
+    # 1.0 / none: indoor vggt 60.78 / 61.52 / 61.64 / 61.06, pi3 71.25 / 72.83 / 73.35 / 73.29, object
+    # 42.07 / 41.52 / 41.60 / 41.61, hololens 30.97 / 31.60 / 31.99 / 32.39, outdoor 23.17 / 22.70 /
+    # 22.42 / 21.42 with its worst scene -0.6 / -1.9 / -3.4 / -11.2 against the unweighted field
+    precision_cap: float = 0.75
 
 
 def refine_baseline(prior: Prior, sfm: SfMResult, config: BaselineConfig = BaselineConfig(),
@@ -82,20 +98,27 @@ def refine_baseline(prior: Prior, sfm: SfMResult, config: BaselineConfig = Basel
     sigma = config.sigma_frac * 3.0 * scene_std(sfm.points)
     out = transform_maps(align_prior_to_sfm(prior.points, sfm, config.trim_iters, config.trim_mad, sigma), prior.points)
     conf = torch.zeros(n, h, w)
+    ok = [int(mask[i].sum()) >= max(config.min_view_links, 3) for i in range(n)]
+    for i in range(n):
+        if ok[i] and config.per_view:
+            m = mask[i]
+            out[i] = apply_sim3(robust_umeyama(out[i][m], g[i][m], config.trim_iters, config.trim_mad, sigma), out[i])
+    model = error_model(out, sfm, config.precision_cap) if config.precision and config.field else None
     for i in range(n):
         m = mask[i]
-        if int(m.sum()) < max(config.min_view_links, 3):
+        if not ok[i]:
             continue
-        if config.per_view:
-            out[i] = apply_sim3(robust_umeyama(out[i][m], g[i][m], config.trim_iters, config.trim_mad, sigma), out[i])
         if config.field:
             st = config.query_stride
             coarse = out[i][::st, ::st]
             src, dst = out[i][m], g[i][m]
+            var = model.link_variance(i, out[i], m) if model is not None else None
             if src.shape[0] > config.max_field_links:
                 keep = torch.randperm(src.shape[0], generator=torch.Generator().manual_seed(i))[:config.max_field_links]
                 src, dst = src[keep], dst[keep]
-            delta, share = residual_field(coarse.reshape(-1, 3), src, dst - src, sigma, config)
+                var = var[keep] if var is not None else None
+            delta, share = residual_field(coarse.reshape(-1, 3), src, dst - src, sigma, config, var,
+                                          model.prior_variance(i, coarse.reshape(-1, 3)) if model is not None else None)
             fields = torch.cat([delta, share[:, None]], dim=1).reshape(*coarse.shape[:2], 4)
             fine = joint_bilateral_upsample(fields, coarse, out[i], st, sigma)
             out[i] = out[i] + fine[..., :3]
@@ -105,7 +128,8 @@ def refine_baseline(prior: Prior, sfm: SfMResult, config: BaselineConfig = Basel
 
 
 def residual_field(query: Tensor, src: Tensor, res: Tensor, sigma: float,
-                   config: BaselineConfig = BaselineConfig()) -> tuple[Tensor, Tensor]:
+                   config: BaselineConfig = BaselineConfig(), var: Tensor | None = None,
+                   var_prior: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """Kernel regression of link residuals at query points, after dropping inconsistent links.
 
     Args:
@@ -113,8 +137,12 @@ def residual_field(query: Tensor, src: Tensor, res: Tensor, sigma: float,
         src: (L, 3) positions of the links (aligned prior points of linked pixels).
         res: (L, 3) their residuals x_{d->s} - x_d.
         sigma: Gaussian bandwidth σ.
+        var, var_prior: (L,) the links' error variance and (Q,) the prior's at the queries (same units,
+            ``ErrorModel``), or None: links exact.
     Returns:
-        (Q, 3) residuals Σ w r / (Σ w + λ) and (Q,) the share Σ w / (Σ w + λ).
+        (Q, 3) residuals Σ w r / (Σ w + λ) and (Q,) the share Σ w / (Σ w + λ); with variances, the
+        links' mean is weighted by their precisions p = 1 / var, and the share is scaled by
+        p̄ / (p̄ + 1 / var_prior), p̄ the kernel-weighted mean precision of the query's links.
     """
     from scipy.spatial import cKDTree
 
@@ -129,6 +157,8 @@ def residual_field(query: Tensor, src: Tensor, res: Tensor, sigma: float,
         thr = max(float(np.median(err) + config.trim_mad * 1.4826 * np.median(np.abs(err - np.median(err)))), sigma)
         keep = err <= thr
         src_np, res_np = src_np[keep], res_np[keep]
+        if var is not None:
+            var = var[torch.from_numpy(keep)]
     k = min(config.knn, len(src_np))
     if k == 0:
         return torch.zeros_like(query), torch.zeros(query.shape[0])
@@ -137,6 +167,15 @@ def residual_field(query: Tensor, src: Tensor, res: Tensor, sigma: float,
     if k == 1:
         d, j = d[:, None], j[:, None]
     field, share = _kernel_mean(d, j, res_np, sigma, config.prior_weight)
+    if var is not None:
+        prec = 1.0 / np.maximum(var.double().numpy(), 1e-300)
+        wgt = np.exp(-0.5 * (d / sigma) ** 2)
+        wp = wgt * prec[j]
+        mean = np.einsum("qk,qkc->qc", wp, res_np[j]) / np.maximum(wp.sum(1), 1e-300)[:, None]
+        pbar = wp.sum(1) / np.maximum(wgt.sum(1), 1e-300)
+        vp = var_prior.double().numpy()
+        share = share * np.where(vp > 0, pbar * vp / (pbar * vp + 1.0), 0.0)
+        field = mean * share[:, None]
     return torch.from_numpy(field).to(query), torch.from_numpy(share).float()
 
 
@@ -146,3 +185,137 @@ def _kernel_mean(d: np.ndarray, j: np.ndarray, res: np.ndarray, sigma: float, la
     wsum = wgt.sum(1)
     field = np.einsum("qk,qkc->qc", wgt, res[j]) / (wsum + lam)[:, None]
     return field, wsum / (wsum + lam)
+
+
+@dataclass
+class ErrorModel:
+    """How far X_s's links and the aligned prior are from the truth, relative to the depth (per axis).
+
+    A link's variance is ``alpha (q z)^2``: q = 1 / (f sin theta) for the focal f of its view and the
+    largest ray angle theta of its point is a triangulated depth's relative error per pixel of image
+    error, so X_s is only as good as its rays are wide. The aligned prior's is ``beta z^2``. Both are
+    fitted to the links' disagreements (``fit_error_model``).
+    """
+
+    q: Tensor  # (N, H, W) per linked pixel (``link_uncertainty``)
+    alpha: float
+    beta: float
+    cameras: Cameras
+
+    def link_variance(self, i: int, points: Tensor, mask: Tensor) -> Tensor:
+        """(L,) variance of view i's links (``mask``) at their aligned prior ``points`` (H, W, 3)."""
+        z = view_depth(self.cameras, i, points[mask]).double()
+        return (self.alpha * (self.q[i][mask].double() * z) ** 2).float()
+
+    def prior_variance(self, i: int, points: Tensor) -> Tensor:
+        """(Q,) variance of the aligned prior at (Q, 3) points of view i."""
+        return (self.beta * view_depth(self.cameras, i, points).double() ** 2).float()
+
+
+def error_model(aligned: Tensor, sfm: SfMResult, cap: float = 0.0, max_links: int = 200_000) -> ErrorModel | None:
+    """``ErrorModel`` of the similarity-aligned prior (N, H, W, 3) and X_s, fitted on at most ``max_links``.
+
+    ``cap`` > 0 bounds alpha by (cap x X_s's median reprojection error)^2: where the prior's error is
+    much larger than X_s's everywhere, the disagreements are the prior's alone and do not say how
+    X_s's grows with q. Returns None where the fit finds no error of the prior (its lower bound):
+    nothing then tells the two apart, and the links count as exact.
+    """
+    mask = sfm.guidance_mask
+    q = link_uncertainty(sfm)
+    total = int(mask.sum())
+    gen = torch.Generator().manual_seed(0)
+    res, qs = [], []
+    for i in range(len(aligned)):
+        m = mask[i]
+        k = int(m.sum())
+        if not k:
+            continue
+        take = torch.randperm(k, generator=gen)[:max(1, round(max_links * k / total))]
+        x, gi = aligned[i][m][take], sfm.guidance[i][m][take]
+        z = view_depth(sfm.cameras, i, x).clamp_min(1e-12)
+        res.append((gi - x) / z[:, None])
+        qs.append(q[i][m][take])
+    beta, alpha = fit_error_model(torch.cat(res), torch.cat(qs), max_links=max_links)
+    if not beta > 0:
+        return None
+    if cap > 0:
+        alpha = min(alpha, (cap * reprojection_error(sfm)) ** 2)
+    return ErrorModel(q, alpha, beta, sfm.cameras)
+
+
+def reprojection_error(sfm: SfMResult, max_obs: int = 1_000_000) -> float:
+    """Median reprojection error (px) of X_s's observations (of ``max_obs`` evenly spaced ones beyond that)."""
+    step = max(1, len(sfm.obs_point) // max_obs)
+    point, view, pixel = sfm.obs_point[::step], sfm.obs_view[::step], sfm.obs_pixel[::step]
+    cams = sfm.cameras
+    ext = cams.extrinsics.to(sfm.points)[view]
+    k = cams.intrinsics.to(sfm.points)[view]
+    xc = (ext[:, :3, :3] @ sfm.points[point][..., None])[..., 0] + ext[:, :3, 3]
+    uv = (k @ xc[..., None])[..., 0]
+    uv = uv[:, :2] / uv[:, 2:3].clamp_min(1e-12)
+    return float((uv - pixel.to(uv)).norm(dim=-1).median())
+
+
+def link_uncertainty(sfm: SfMResult) -> Tensor:
+    """(N, H, W): per linked pixel, q = 1 / (f sin theta), a triangulated depth's relative error per pixel.
+
+    f is the linked view's focal and theta the point's largest ray angle, taken as twice the largest
+    angle of one of its rays to their mean (exact for two rays); averaged as a variance over the points
+    linked to a pixel, as ``guidance_maps`` averages the points; zero where unlinked. Observations go
+    in blocks of points (``guidance._blocks``): 12 N H W bytes of sums besides a block.
+    """
+    from ggpt.sfm.guidance import _blocks, _is_sorted
+
+    cams = sfm.cameras
+    n, h, w = sfm.guidance_mask.shape
+    pts, obs_point, obs_view = sfm.points, sfm.obs_point, sfm.obs_view
+    if not _is_sorted(obs_point):
+        order = torch.argsort(obs_point)
+        obs_point, obs_view = obs_point[order], obs_view[order]
+    ext = cams.extrinsics.to(pts)
+    centre = -(ext[:, :3, :3].transpose(1, 2) @ ext[:, :3, 3:])[..., 0]
+    focal = cams.intrinsics.to(pts)[:, 0, 0]
+    total = torch.zeros(n * h * w + 1, dtype=torch.float64)
+    count = torch.zeros(n * h * w + 1, dtype=torch.float64)
+    for lo, hi, px, inside in _blocks(pts, obs_point, obs_view, cams):
+        point, view = obs_point[lo:hi], obs_view[lo:hi]
+        first = int(point[0])
+        local = point - first
+        rays = torch.nn.functional.normalize(pts[point] - centre[view], dim=-1)
+        mean = torch.zeros(int(local[-1]) + 1, 3, dtype=pts.dtype).index_add_(0, local, rays)
+        mean = torch.nn.functional.normalize(mean, dim=-1)
+        half = torch.arccos((rays * mean[local]).sum(-1).clamp(-1, 1))
+        theta = torch.zeros(len(mean), dtype=pts.dtype).scatter_reduce(0, local, half, "amax") * 2
+        q2 = (1.0 / (focal[view] * torch.sin(theta[local]).clamp_min(1e-3))).double() ** 2
+        flat = torch.where(inside, (view * h + px[:, 1]) * w + px[:, 0], n * h * w)
+        total.index_add_(0, flat, q2)
+        count.index_add_(0, flat, torch.ones_like(q2))
+    return (total[:-1] / count[:-1].clamp_min(1)).sqrt().reshape(n, h, w).float()
+
+
+def view_depth(cameras: Cameras, i: int, points: Tensor) -> Tensor:
+    """Depth of (..., 3) points in view i's camera."""
+    ext = cameras.extrinsics[i].to(points)
+    return points @ ext[2, :3] + ext[2, 3]
+
+
+def fit_error_model(res: Tensor, q: Tensor, bins: int = 10, max_links: int = 200_000) -> tuple[float, float]:
+    """(beta, alpha) of E |r|^2 / 3 = beta + alpha q^2 over the links' relative disagreements r (L, 3), q (L,).
+
+    Links are binned by q (quantiles); a bin's per-axis variance is its median |r|^2 over the
+    chi-square(3) median (robust to X_s's outliers), and a non-negative least-squares line through the
+    bins, in relative terms (every bin counts alike), gives both.
+    """
+    from scipy.optimize import nnls
+
+    if res.shape[0] > max_links:
+        keep = torch.randperm(res.shape[0], generator=torch.Generator().manual_seed(0))[:max_links]
+        res, q = res[keep], q[keep]
+    r2 = (res.double() ** 2).sum(-1).numpy()
+    qq = q.double().numpy() ** 2
+    groups = [g for g in np.array_split(np.argsort(qq), bins) if len(g)]
+    v = np.array([np.median(r2[g]) / 2.366 for g in groups])
+    x = np.array([np.median(qq[g]) for g in groups])
+    scale = 1.0 / np.maximum(v, 1e-300)
+    (beta, alpha), _ = nnls(np.stack([np.ones_like(x), x], 1) * scale[:, None], v * scale)
+    return float(beta), float(alpha)
