@@ -31,7 +31,12 @@ def test_bench_refine_writes_json_and_the_baseline_beats_the_prior(data_dir, tmp
     res = json.loads(out.read_text())
     assert res["num_scenes"] == 1 and res["xs_source"] == "synthetic"
     assert res["auc5_baseline"] > res["auc5_prior"] and res["auc10_baseline"] >= res["auc10_prior"]
-    assert "| s0 |" in capsys.readouterr().out
+    assert "| s0 |" in capsys.readouterr().out and res["baseline_precision"] is False
+    rc = main(["bench", "refine", "--data", str(data_dir), "--json", str(out), "--xs", "synthetic", "--no-timing",
+               "--no-ggpt", "--baseline-precision"])
+    weighted = json.loads(out.read_text())
+    assert rc == 0 and weighted["baseline_precision"] is True
+    assert weighted["auc5_baseline"] > weighted["auc5_prior"]
 
 
 def test_scene_sfm_synthetic_label(data_dir):

@@ -15,7 +15,7 @@ Three steps, each vectorised over pixels (Python loops only over views and a few
    from any link keep their aligned prior. Links whose residual disagrees with the leave-one-out
    field of their neighbours by more than ``trim_mad`` robust sigmas are dropped first (outliers of
    X_s). Linked pixels get the smoothed field too, not their raw guidance: it averages the guidance
-   noise. With ``precision`` (the default) the links are weighed by how well X_s is triangulated
+   noise. With ``precision`` (off by default: see ``BaselineConfig``) the links are weighed by how well X_s is triangulated
    there against how good the prior is (``ErrorModel``): a link's variance grows as 1 / sin^2 of its
    rays' angle, the links' mean is precision-weighted and the share is scaled by p / (p + p_prior).
    Narrow-angle links (far or seen by near views only) are often worse than a good prior (dev
@@ -72,8 +72,12 @@ class BaselineConfig:
     # weigh the links by X_s's triangulation precision against the prior's (``ErrorModel``). Dev split, mean
     # AUC@5 (cached SfM X_s) without -> with it: indoor-8 vggt 58.47 -> 61.52, pi3 67.43 -> 72.83 (all 8
     # scenes above the prior, 7 before), object-8 40.24 -> 41.52, hololens-8 29.57 -> 31.60, dev16
-    # outdoor-8 (16 scenes) 22.43 -> 22.70; worst scene -1.9 (outdoor), -0.9 elsewhere
-    precision: bool = True
+    # outdoor-8 (16 scenes) 22.43 -> 22.70; worst scene -1.9 (outdoor), -0.9 elsewhere. Not the default:
+    # on the evaluation splits (``ggpt bench refine --baseline-precision``, README) it gained on indoor-8
+    # (vggt +3.3, pi3 +5.1, mapanything +5.5), hololens-8 (+2.5) and object-8 (+0.2) but lost 0.9 on
+    # outdoor-8 (one scene -4.7), where the prior's error dwarfs X_s's and the fit reads the prior's
+    # own variation with q as X_s's
+    precision: bool = False
     # alpha <= (cap x the median reprojection error)^2 (``error_model``). Dev, as above, cap 0.5 / 0.75 /
     # 1.0 / none: indoor vggt 60.78 / 61.52 / 61.64 / 61.06, pi3 71.25 / 72.83 / 73.35 / 73.29, object
     # 42.07 / 41.52 / 41.60 / 41.61, hololens 30.97 / 31.60 / 31.99 / 32.39, outdoor 23.17 / 22.70 /

@@ -31,6 +31,7 @@ from ggpt.eval.metrics import evaluate_points
 from ggpt.eval.table import markdown_table, write_json
 from ggpt.io.scene import list_scene_dirs, read_scene
 from ggpt.refine.api import refine
+from ggpt.refine.baseline import BaselineConfig
 from ggpt.refine.ggpt_refiner import GGPT_METHODS, GGPTRefineConfig, refine_ggpt
 from ggpt.refine.synthetic_sfm import SyntheticSfMConfig, synthetic_sfm
 from ggpt.types import Scene, SfMResult
@@ -71,14 +72,15 @@ def scene_sfm(scene: Scene, source: str = "auto") -> tuple[SfMResult, str]:
     return synthetic_sfm(scene.gt, scene.prior, scene.views, SyntheticSfMConfig()), "synthetic"
 
 
-def reference_rows(scene: Scene, sfm: SfMResult) -> tuple[dict, Tensor]:
-    """AUC@5/10 of the prior and of the classical baseline, and the baseline's (N, H, W, 3) points."""
+def reference_rows(scene: Scene, sfm: SfMResult, baseline: BaselineConfig | None = None) -> tuple[dict, Tensor]:
+    """AUC@5/10 of the prior and of the classical baseline (``baseline``: its options), and the baseline's
+    (N, H, W, 3) points."""
     gt = scene.gt
     row: dict = {}
     m = evaluate_points(scene.prior.points, gt)
     row.update(auc5_prior=m["auc5"], auc10_prior=m["auc10"])
     t = time.perf_counter()
-    rec = refine(scene.prior, sfm, "baseline")
+    rec = refine(scene.prior, sfm, "baseline", config=baseline)
     row["baseline_time_s"] = time.perf_counter() - t
     m = evaluate_points(rec.points, gt)
     row.update(auc5_baseline=m["auc5"], auc10_baseline=m["auc10"])
@@ -118,12 +120,12 @@ def ggpt_rows(scene: Scene, sfm: SfMResult, net_prior, net_baseline, config: GGP
 
 
 def bench_scene(scene: Scene, sfm: SfMResult, source: str, checkpoint: str | None, ggpt_config: GGPTRefineConfig,
-                checkpoint_baseline: str | None = None) -> dict:
+                checkpoint_baseline: str | None = None, baseline: BaselineConfig | None = None) -> dict:
     """AUC rows of one scene for every method that can run (GGPT on the prior with ``checkpoint``, on
-    the baseline's output with ``checkpoint_baseline``)."""
+    the baseline's output, made with ``baseline``'s options, with ``checkpoint_baseline``)."""
     row = {"scene": Path(scene.root).name, "views": len(scene), "xs_source": source, "num_xs": sfm.points.shape[0],
            "linked_pct": float(sfm.guidance_mask.float().mean() * 100)}
-    ref, baseline = reference_rows(scene, sfm)
+    ref, baseline_points = reference_rows(scene, sfm, baseline)
     row.update(ref)
     nets = {}
     for key, path in (("prior", checkpoint), ("baseline", checkpoint_baseline)):
@@ -132,7 +134,7 @@ def bench_scene(scene: Scene, sfm: SfMResult, source: str, checkpoint: str | Non
 
             nets[key] = nets.get(path) or load_checkpoint(path, ggpt_config.device)
             nets[path] = nets[key]
-    row.update(ggpt_rows(scene, sfm, nets.get("prior"), nets.get("baseline"), ggpt_config, baseline))
+    row.update(ggpt_rows(scene, sfm, nets.get("prior"), nets.get("baseline"), ggpt_config, baseline_points))
     return row
 
 
@@ -248,7 +250,8 @@ def run(args: argparse.Namespace) -> int:
             log.warning("skipping %s: needs ground truth and %s", root, prior_name)
             continue
         sfm, source, sfm_time = cached_scene_sfm(scene, args.xs, args.prior_profile, args.xs_cache)
-        row = bench_scene(scene, sfm, source, checkpoint, cfg, checkpoint_baseline)
+        row = bench_scene(scene, sfm, source, checkpoint, cfg, checkpoint_baseline,
+                          BaselineConfig(precision=args.baseline_precision))
         row["sfm_time_s"] = sfm_time
         rows.append(row)
         log.info("%s", {k: row.get(k) for k in COLUMNS if k in row})
@@ -260,7 +263,7 @@ def run(args: argparse.Namespace) -> int:
     mean = {k: sum(r[k] for r in rows) / len(rows) for k in keys if all(k in r for r in rows)}
     sources = sorted({r["xs_source"] for r in rows})
     result = {"bench": "refine", "data": str(args.data), "xs_source": sources[0] if len(sources) == 1 else "mixed",
-              "prior_profile": args.prior_profile, "checkpoint": checkpoint, "checkpoint_baseline": checkpoint_baseline,
+              "prior_profile": args.prior_profile, "baseline_precision": args.baseline_precision, "checkpoint": checkpoint, "checkpoint_baseline": checkpoint_baseline,
               "num_scenes": len(rows), **mean, "scenes": rows}
     if not args.no_timing:
         result.update(time_ggpt(*first_views(*timing_case, args.timing_views), checkpoint, args.timing_model, cfg))
@@ -284,6 +287,8 @@ def register_bench(sub) -> None:
     p.add_argument("--checkpoint-baseline", default=None,
                    help="GGPT checkpoint for the baseline input (auc*_ggpt_baseline); default: the shipped weights")
     p.add_argument("--no-ggpt", action="store_true", help="skip GGPT accuracy (prior and baseline only)")
+    p.add_argument("--baseline-precision", action="store_true",
+                   help="the baseline weighs X_s's links by their rays' angle (BaselineConfig.precision)")
     p.add_argument("--prior-profile", default="vggt",
                    help="read prior_NAME.npz (vggt: prior.npz); e.g. pi3, mapanything")
     p.add_argument("--xs-cache", default=None,
