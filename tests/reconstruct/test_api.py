@@ -103,6 +103,18 @@ def test_killed_between_stages_and_resumed_equals_an_uninterrupted_run(tiny_scen
     same = ggpt.reconstruct(tiny_scene, tmp_path / "run", report=False, resume=True, **{**FAST, "refine": "prior"})
     assert same.cached == ["prior", "grounding", "refinement"]
 
+    # the weighted baseline is an option of the refinement stage
+    seen = {}
+
+    def spy(*args, **kwargs):
+        seen.update(kwargs)
+        return real_refine(*args, **kwargs)
+
+    monkeypatch.setattr(refine_api, "refine", spy)
+    weighted = ggpt.reconstruct(tiny_scene, tmp_path / "run", report=False, resume=True,
+                                **{**FAST, "baseline_precision": True})
+    assert weighted.cached == ["prior", "grounding"] and seen["config"].precision
+
 
 def test_known_poses_skip_ba_and_are_kept(tiny_scene, tmp_path):
     poses = np.load(tiny_scene / "extrinsics.npy")
@@ -119,6 +131,14 @@ def test_refine_ggpt_without_weights_fails_before_anything_is_written(tiny_scene
     with pytest.raises(ValidationError, match="--refine ggpt needs GGPT weights"):
         ggpt.reconstruct(tiny_scene, tmp_path / "out", **{**FAST, "refine": "ggpt"})
     assert not (tmp_path / "out").exists()
+
+
+def test_baseline_precision_needs_the_baseline_refiner():
+    from ggpt.reconstruct.api import ReconstructConfig, check_options
+
+    assert check_options(ReconstructConfig(refine="baseline", baseline_precision=True))[0] == "baseline"
+    with pytest.raises(ValidationError, match="--baseline-precision"):
+        check_options(ReconstructConfig(refine="prior", baseline_precision=True))
 
 
 def test_each_ggpt_refiner_takes_the_shipped_weights_of_its_input(tmp_path, monkeypatch):

@@ -27,6 +27,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="refiner (default: the best shipped one; 'baseline' until GGPT weights ship)")
     p.add_argument("--checkpoint", default=None,
                    help="GGPT weights folder for --refine ggpt / ggpt_baseline (default: the shipped ones)")
+    p.add_argument("--baseline-precision", action="store_true",
+                   help="--refine baseline: weigh X_s's links by their rays' angle against the prior's error (off by "
+                        "default: better on indoor, object and real windows, 0.9 AUC@5 worse outdoors; README)")
     p.add_argument("--intrinsics", type=Path, default=None,
                    help="known K: (3, 3) for all or (N, 3, 3) per image at the original size, pixel centre (0, 0) "
                         "(.npy/.txt/.json); BA keeps it fixed")
@@ -47,7 +50,8 @@ def run(args: argparse.Namespace) -> int:
     from ggpt.reconstruct import ReconstructConfig, reconstruct
 
     config = ReconstructConfig(prior=args.prior, prior_file=args.prior_file, refine=args.refine,
-                               checkpoint=args.checkpoint, intrinsics=args.intrinsics, poses=args.poses,
+                               checkpoint=args.checkpoint, baseline_precision=args.baseline_precision,
+                               intrinsics=args.intrinsics, poses=args.poses,
                                max_views=args.max_views, frames=args.frames, device=args.device, width=args.width,
                                resume=args.resume, report=not args.no_report, progress=not args.quiet)
     result = reconstruct(args.input, args.out, config)

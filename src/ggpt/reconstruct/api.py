@@ -42,6 +42,8 @@ class ReconstructConfig:
         refine: "ggpt", "ggpt_baseline", "baseline" or "prior"; None is the best shipped refiner
             (``ggpt.weights``).
         checkpoint: GGPT weights folder for a GGPT refiner (default: the shipped weights for its input).
+        baseline_precision: the baseline refiner weighs X_s's links by their rays' angle
+            (``BaselineConfig.precision``; with ``refine="baseline"`` only).
         intrinsics, poses: files of known cameras (``ggpt.reconstruct.inputs``).
         max_views: keep at most this many views, evenly spaced (None: all).
         frames: frames sampled from a video input.
@@ -60,6 +62,7 @@ class ReconstructConfig:
     prior_options: dict = field(default_factory=dict)
     refine: str | None = None
     checkpoint: str | Path | None = None
+    baseline_precision: bool = False
     intrinsics: str | Path | None = None
     poses: str | Path | None = None
     max_views: int | None = None
@@ -174,16 +177,20 @@ def reconstruct(input: str | Path, out: str | Path, config: ReconstructConfig | 
     bar.update()
 
     bar.set_description(f"refinement ({method})")
-    key = C.stage_key(key, method=method, checkpoint=_file_hash(checkpoint))
+    weighted = method == "baseline" and config.baseline_precision
+    options = {"precision": True} if weighted else {}  # the default run keeps its earlier key
+    key = C.stage_key(key, method=method, checkpoint=_file_hash(checkpoint), **options)
     hit = cache.load("refinement", key)
     if hit is not None:
         rec, meta = C.reconstruction_from(hit[0], method), hit[1]
         cached.append("refinement")
     else:
         from ggpt.refine.api import refine
+        from ggpt.refine.baseline import BaselineConfig
 
         t0 = time.perf_counter()
-        rec = refine(prior, sfm, method=method, checkpoint=checkpoint, colors=inputs.views.images)
+        rec = refine(prior, sfm, method=method, checkpoint=checkpoint, colors=inputs.views.images,
+                     config=BaselineConfig(precision=True) if weighted else None)
         meta = {"time_s": time.perf_counter() - t0}
         cache.save("refinement", key, C.reconstruction_arrays(rec), meta)
     timings["time_refine_s"] = meta["time_s"]
@@ -227,6 +234,9 @@ def check_options(config: ReconstructConfig) -> tuple[str, str | Path | None]:
                                   "--checkpoint DIR was given (use --refine baseline)")
         if not Path(checkpoint).exists():
             raise ValidationError(f"--checkpoint {checkpoint}: does not exist; expected a GGPT checkpoint folder")
+    if config.baseline_precision and method != "baseline":
+        raise ValidationError(f"--baseline-precision weighs the baseline refiner's links; --refine {method} does "
+                              "not run it (use --refine baseline)")
     if config.max_views is not None and config.max_views < 2:
         raise ValidationError(f"--max-views {config.max_views}: a reconstruction needs at least 2 views")
     if config.width < 32:
