@@ -28,10 +28,10 @@ Memory, beyond the inputs, for N views of H x W with L linked pixels: the output
 (points and ``conf``; 12 more for mid-grey colours when none are given), 8 L for the alignment's
 random draw (``align.sample_linked``), and one view at a time: its linked pixels, the KD-tree of at
 most ``max_field_links`` links and the field on the coarse grid, about 250 H W bytes (50 MB at
-518 x 388). The error model adds 12 N H W bytes (its per-pixel q and, while it is built, the
-sums) and a 200k-link sample. At 100 views of 518 x 388 with half the pixels linked: 0.32 + 0.08 +
-0.05 GB, and 0.24 GB for the model. (Before
-the streaming rewrite the alignment copied the linked pixels, 32 L, and the similarity made 24 N H W
+518 x 388). The error model adds 4 N H W bytes (its per-pixel q; 16 more for the float64 sums
+while it is built) and a 200k-link sample. At 100 views of 518 x 388 with half the pixels
+linked: 0.32 + 0.08 + 0.05 GB, and 0.08 GB for the model (0.4 GB while it is built). (Before the
+streaming rewrite the alignment copied the linked pixels, 32 L, and the similarity made 24 N H W
 of temporaries.)
 """
 
@@ -266,7 +266,7 @@ def link_uncertainty(sfm: SfMResult) -> Tensor:
     f is the linked view's focal and theta the point's largest ray angle, taken as twice the largest
     angle of one of its rays to their mean (exact for two rays); averaged as a variance over the points
     linked to a pixel, as ``guidance_maps`` averages the points; zero where unlinked. Observations go
-    in blocks of points (``guidance._blocks``): 12 N H W bytes of sums besides a block.
+    in blocks of points (``guidance._blocks``): 16 N H W bytes of float64 sums besides a block.
     """
     from ggpt.sfm.guidance import _blocks, _is_sorted
 
