@@ -44,6 +44,7 @@ import torch
 from torch import Tensor
 
 from ggpt.geometry.align import apply_sim3
+from ggpt.geometry.camera import project
 from ggpt.refine.align import align_prior_to_sfm, robust_umeyama, transform_maps
 from ggpt.refine.patches import scene_std
 from ggpt.refine.upsample import joint_bilateral_upsample
@@ -116,13 +117,15 @@ def refine_baseline(prior: Prior, sfm: SfMResult, config: BaselineConfig = Basel
             st = config.query_stride
             coarse = out[i][::st, ::st]
             src, dst = out[i][m], g[i][m]
-            var = model.link_variance(i, out[i], m) if model is not None else None
+            query = coarse.reshape(-1, 3)
+            var = var_prior = None
+            if model is not None:
+                var, var_prior = model.link_variance(i, out[i], m), model.prior_variance(i, query)
             if src.shape[0] > config.max_field_links:
                 keep = torch.randperm(src.shape[0], generator=torch.Generator().manual_seed(i))[:config.max_field_links]
                 src, dst = src[keep], dst[keep]
                 var = var[keep] if var is not None else None
-            delta, share = residual_field(coarse.reshape(-1, 3), src, dst - src, sigma, config, var,
-                                          model.prior_variance(i, coarse.reshape(-1, 3)) if model is not None else None)
+            delta, share = residual_field(query, src, dst - src, sigma, config, var, var_prior)
             fields = torch.cat([delta, share[:, None]], dim=1).reshape(*coarse.shape[:2], 4)
             fine = joint_bilateral_upsample(fields, coarse, out[i], st, sigma)
             out[i] = out[i] + fine[..., :3]
@@ -252,12 +255,9 @@ def reprojection_error(sfm: SfMResult, max_obs: int = 1_000_000) -> float:
     step = max(1, len(sfm.obs_point) // max_obs)
     point, view, pixel = sfm.obs_point[::step], sfm.obs_view[::step], sfm.obs_pixel[::step]
     cams = sfm.cameras
-    ext = cams.extrinsics.to(sfm.points)[view]
-    k = cams.intrinsics.to(sfm.points)[view]
-    xc = (ext[:, :3, :3] @ sfm.points[point][..., None])[..., 0] + ext[:, :3, 3]
-    uv = (k @ xc[..., None])[..., 0]
-    uv = uv[:, :2] / uv[:, 2:3].clamp_min(1e-12)
-    return float((uv - pixel.to(uv)).norm(dim=-1).median())
+    uv, _ = project(sfm.points[point][:, None], cams.extrinsics.to(sfm.points)[view],
+                    cams.intrinsics.to(sfm.points)[view])
+    return float((uv[:, 0] - pixel.to(uv)).norm(dim=-1).median())
 
 
 def link_uncertainty(sfm: SfMResult) -> Tensor:
@@ -276,8 +276,7 @@ def link_uncertainty(sfm: SfMResult) -> Tensor:
     if not _is_sorted(obs_point):
         order = torch.argsort(obs_point)
         obs_point, obs_view = obs_point[order], obs_view[order]
-    ext = cams.extrinsics.to(pts)
-    centre = -(ext[:, :3, :3].transpose(1, 2) @ ext[:, :3, 3:])[..., 0]
+    centre = cams.centers.to(pts)
     focal = cams.intrinsics.to(pts)[:, 0, 0]
     total = torch.zeros(n * h * w + 1, dtype=torch.float64)
     count = torch.zeros(n * h * w + 1, dtype=torch.float64)
