@@ -121,3 +121,42 @@ def test_threaded_matching_gives_the_same_matches(plane):
     two = match_views(views, prior, MatchConfig(workers=2))
     assert torch.equal(one.pairs, two.pairs) and torch.equal(one.warp, two.warp)
     assert torch.equal(one.certainty, two.certainty) and torch.equal(one.cycle_error, two.cycle_error)
+
+
+def test_ncc_start_is_searched_once_a_pair_with_the_flows_own_result(plane, monkeypatch):
+    """The NCC shift search, hoisted out of the two flows into the starts, changes nothing but its count."""
+    import ggpt.matching.default as default
+    import ggpt.matching.stage as stage
+
+    views, prior, _, _ = plane(prior_offset=0.3)  # 30 px off
+    config = MatchConfig(workers=1).with_shift_search("ncc")
+    calls = []
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return default.ncc_shift.__wrapped__(*args, **kwargs)
+
+    counted.__wrapped__ = default.ncc_shift
+    monkeypatch.setattr(default, "ncc_shift", counted)
+    monkeypatch.setattr(stage, "ncc_shift", counted)
+    once = match_views(views, prior, config)
+    hoisted = len(calls)
+    calls.clear()
+    monkeypatch.setattr(stage, "shared_ncc_shift", lambda *a: None)  # every flow searches its own start
+    each = match_views(views, prior, config)
+    n = len(views)
+    assert hoisted == n * (n - 1) and len(calls) == 2 * n * (n - 1)
+    assert torch.equal(once.warp, each.warp) and torch.equal(once.certainty, each.certainty)
+    assert torch.equal(once.cycle_error, each.cycle_error)
+
+
+def test_ncc_start_is_shared_only_by_flows_that_search_alike():
+    from dataclasses import replace
+
+    from ggpt.matching.stage import shared_ncc_shift
+
+    ncc = MatchConfig().with_shift_search("ncc")
+    assert shared_ncc_shift(ncc, ["dis", "farneback"]) == (ncc.dis.shift_range_px, ncc.dis.shift_min_gain)
+    assert shared_ncc_shift(MatchConfig(), ["dis", "farneback"]) is None  # phase correlation: per flow
+    assert shared_ncc_shift(replace(ncc, farneback=replace(ncc.farneback, shift_range_px=24)), ["dis", "farneback"]) is None
+    assert shared_ncc_shift(ncc, ["dis", "roma"]) is None

@@ -11,7 +11,8 @@ from torch import Tensor
 
 from ggpt.matching.base import build_matcher, expand_matchers
 from ggpt.matching.cycle import pair_cycle_error, transitive_support
-from ggpt.matching.default import FlowMatcherConfig, farneback_config
+from ggpt.matching.default import FlowMatcherConfig, farneback_config, ncc_shift
+from ggpt.matching.photometric import to_gray
 from ggpt.matching.pairs import select_pairs
 from ggpt.matching.prior_flow import prior_warps
 from ggpt.matching.sparse import PairCorrection, SparseConfig, consistent_matches, correct_warp, extract_features
@@ -150,6 +151,10 @@ def _match_pairs(views: Views, prior: Prior | None, pairs: Tensor, names: list[s
         Matches, and where the stage weights the certainty: False (nowhere), True (everywhere) or
         a (P, H, W) bool (an ensemble of classical and learned matchers).
     """
+    ncc = shared_ncc_shift(config, names) if prior is not None else None
+    if ncc is not None:  # searched once per pair by the starts below, not once by every flow
+        config = replace(config, dis=replace(config.dis, global_shift=False),
+                         farneback=replace(config.farneback, global_shift=False))
     matchers = [build_matcher(name, config) for name in names]
     flags = [bool(getattr(m, "consistency_weighting", False)) for m in matchers]
     mixed = len(set(flags)) > 1
@@ -163,7 +168,7 @@ def _match_pairs(views: Views, prior: Prior | None, pairs: Tensor, names: list[s
     certainty = torch.zeros(p_all, h, w)
     cyc = torch.full((p_all, h, w), float("inf"))
     weighted = torch.zeros(p_all, h, w, dtype=torch.bool) if mixed else flags[0]
-    starts = InitialWarps(views, prior, config) if prior is not None else None
+    starts = InitialWarps(views, prior, config, ncc) if prior is not None else None
 
     def match_pair(a: int, b: int, members: list) -> list:
         """Both directions of (a, b) by every matcher, with their cycle errors (no shared state)."""
@@ -259,30 +264,55 @@ def _run(matcher, name: str, views: Views, i: int, k: int, init, shape: tuple[in
     return type(pair)(pair.warp.float().cpu(), pair.certainty.float().cpu().clamp(0.0, 1.0))
 
 
+def shared_ncc_shift(config: MatchConfig, names: list[str]) -> tuple[int, float] | None:
+    """(range px, minimum gain) of the NCC shift search when every matcher in ``names`` is a classical
+    flow that starts with the same one (``FlowMatcherConfig.shift_search = "ncc"``), else None.
+
+    That shift depends only on the two images and the starting warp, so ``match_views`` then
+    searches it once per ordered pair (``InitialWarps``) instead of once per flow.
+    """
+    flows = {"dis": config.dis, "farneback": config.farneback}
+    if not names or any(name not in flows for name in names):
+        return None
+    searches = {(c.global_shift, c.shift_search, c.shift_range_px, c.shift_min_gain) for c in (flows[n] for n in names)}
+    if len(searches) != 1:
+        return None
+    on, mode, max_shift, min_gain = searches.pop()
+    return (max_shift, min_gain) if on and mode == "ncc" else None
+
+
 class InitialWarps:
-    """The starting warp of every pair: the prior's, corrected by sparse matches (``ggpt.matching.sparse``).
+    """The starting warp of every pair: the prior's, corrected by sparse matches (``ggpt.matching.sparse``)
+    and shifted by the NCC search (``ncc_shift``) when ``ncc`` = (range px, minimum gain) is given.
 
     Sparse matches are computed once per unordered pair; ``corrections`` records per ordered pair
     how its start was made.
     """
 
-    def __init__(self, views: Views, prior: Prior, config: MatchConfig) -> None:
-        self.views, self.prior, self.config = views, prior, config
+    def __init__(self, views: Views, prior: Prior, config: MatchConfig,
+                 ncc: tuple[int, float] | None = None) -> None:
+        self.views, self.prior, self.config, self.ncc = views, prior, config, ncc
         self.features = extract_features(views.gray(), config.sparse) if config.sparse_init else None
         self._pairs: dict[tuple[int, int], tuple] = {}
         self.corrections: dict[tuple[int, int], PairCorrection] = {}
 
     def warp(self, i: int, k: int) -> Tensor:
-        """The starting warp i -> k (H, W, 2): ``prior_warps``, corrected by sparse matches when enabled."""
+        """The starting warp i -> k (H, W, 2): ``prior_warps``, corrected by sparse matches and shifted
+        by the NCC search when enabled (the shift on the same gray images a flow would search it on)."""
         init, _ = prior_warps(self.prior, i, [k])
-        if self.features is None:
-            return init[0]
-        cams = self.prior.cameras
-        pa, pb = self._matches(i, k)
-        c = correct_warp(self.prior.points[i], cams.extrinsics[k], cams.intrinsics[k], init[0], pa, pb,
-                         self.config.sparse)
-        self.corrections[(i, k)] = c
-        return c.warp
+        start = init[0]
+        if self.features is not None:
+            cams = self.prior.cameras
+            pa, pb = self._matches(i, k)
+            c = correct_warp(self.prior.points[i], cams.extrinsics[k], cams.intrinsics[k], start, pa, pb,
+                             self.config.sparse)
+            self.corrections[(i, k)] = c
+            start = c.warp
+        if self.ncc is None:
+            return start
+        warp = np.nan_to_num(start.detach().cpu().numpy().astype(np.float32), nan=-1.0, posinf=-1.0, neginf=-1.0)
+        gray_i, gray_k = (to_gray(self.views.images[v].detach().cpu().numpy().astype(np.float32)) for v in (i, k))
+        return torch.from_numpy(warp + ncc_shift(gray_i, gray_k, warp, *self.ncc)[0])
 
     def _matches(self, i: int, k: int):
         key = (min(i, k), max(i, k))
