@@ -172,6 +172,21 @@ def test_colmap_registers_the_sample_and_gets_rotations(sample, sample_prior):
     assert set(report.timings) == {"features", "matching", "mapping", "placing", "densify"}
 
 
+def test_colmaps_own_log_is_quiet_unless_debugging(sample, capfd, caplog):
+    import re
+
+    import pycolmap
+
+    glog = re.compile(r"^[IW]\d{8} ", re.M)  # glog's INFO / WARNING lines: I20261218 06:35:47.55 ...
+    level = pycolmap.logging.minloglevel
+    with caplog.at_level(logging.INFO, logger="ggpt.prior.colmap"):
+        colmap.predict(_images_only(sample))
+    assert not glog.search(capfd.readouterr().err) and pycolmap.logging.minloglevel == level
+    with caplog.at_level(logging.DEBUG, logger="ggpt.prior.colmap"):  # ggpt -v: COLMAP says what it does
+        colmap.predict(_images_only(sample))
+    assert glog.search(capfd.readouterr().err) and pycolmap.logging.minloglevel == level
+
+
 @pytest.mark.parametrize("per_view", [False, True])
 def test_colmap_holds_given_intrinsics_fixed(sample, per_view):
     K = sample.gt.cameras.intrinsics.clone()

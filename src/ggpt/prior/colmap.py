@@ -25,6 +25,7 @@ intrinsics with the top-left pixel centre at (0, 0) (COLMAP's 0.5 shift removed 
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import tempfile
 import time
@@ -133,7 +134,7 @@ def reconstruct(scene: Scene, *, intrinsics=None, config: ColmapConfig | None = 
         timings[step] = round(now - clock, 3)
         clock = now
 
-    with tempfile.TemporaryDirectory(prefix="ggpt-colmap-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="ggpt-colmap-") as tmp, colmap_log_level():
         tmp = Path(tmp)
         image_dir = tmp / "images"
         names = [f"{i:06d}.png" for i in range(n)]  # COLMAP's names; mapped back to the views' names
@@ -174,6 +175,24 @@ def reconstruct(scene: Scene, *, intrinsics=None, config: ColmapConfig | None = 
     lap("densify")
     report.timings = timings
     return prior, report
+
+
+@contextlib.contextmanager
+def colmap_log_level():
+    """COLMAP's own (glog) messages at errors only while it runs, unless ggpt logs at debug level (``-v``).
+
+    Its INFO and WARNING lines (dozens a run, on stderr) would bury the command's progress; what
+    matters of them (views registered, placed, borrowed) the backend reports itself.
+    """
+    import pycolmap
+
+    before = pycolmap.logging.minloglevel
+    if not log.isEnabledFor(logging.DEBUG):
+        pycolmap.logging.minloglevel = pycolmap.logging.ERROR.value
+    try:
+        yield
+    finally:
+        pycolmap.logging.minloglevel = before
 
 
 def _config(config: ColmapConfig | None, options: dict) -> ColmapConfig:
