@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import torch
 
 from ggpt.refine.baseline import (BaselineConfig, error_model, fit_error_model, link_uncertainty, refine_baseline,
@@ -83,6 +84,18 @@ def test_the_fit_recovers_the_two_variances():
     r = torch.randn(100_000, 3, generator=g) * (beta + alpha * q**2).sqrt()[:, None]
     got_beta, got_alpha = fit_error_model(r, q)
     assert math.isclose(got_beta, beta, rel_tol=0.15) and math.isclose(got_alpha, alpha, rel_tol=0.1)
+
+
+def test_a_prior_below_the_bins_resolution_is_bounded_by_the_best_triangulated_bin():
+    g = torch.Generator().manual_seed(1)
+    q = torch.rand(50_000, generator=g) * 0.03 + 0.002
+    alpha = 0.25
+    r = torch.randn(50_000, 3, generator=g) * (alpha * q**2).sqrt()[:, None]  # the prior exact: X_s's error only
+    got_beta, got_alpha = fit_error_model(r, q)
+    lowest = q.argsort()[:5_000]  # the first of ten q-quantile bins, by a full sort
+    bound = float(np.median((r[lowest].double() ** 2).sum(1).numpy())) / 2.366
+    assert math.isclose(got_beta, bound, rel_tol=1e-6) and math.isclose(got_alpha, alpha, rel_tol=0.1)
+    assert got_beta < 0.25 * alpha * float(q.median()) ** 2  # below X_s's typical link: the prior counts more
 
 
 def slow_precision_field(query, src, res, var, var_prior, sigma, config):

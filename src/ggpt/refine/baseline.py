@@ -72,17 +72,18 @@ class BaselineConfig:
     max_field_links: int = 30_000  # links per view the field uses (a random subset beyond that, for speed)
     # weigh the links by X_s's triangulation precision against the prior's (``ErrorModel``). Dev split, mean
     # AUC@5 (cached SfM X_s) without -> with it: indoor-8 vggt 58.47 -> 61.52, pi3 67.43 -> 72.83 (all 8
-    # scenes above the prior, 7 before), object-8 40.24 -> 41.52, hololens-8 29.57 -> 31.60, dev16
+    # scenes above the prior, 7 before), object-8 40.24 -> 41.58, hololens-8 29.57 -> 31.60, dev16
     # outdoor-8 (16 scenes) 22.43 -> 22.70; worst scene -1.9 (outdoor), -0.9 elsewhere. Not the default:
     # on the evaluation splits (``ggpt bench refine --baseline-precision``, README) it gained on indoor-8
-    # (vggt +3.3, pi3 +5.1, mapanything +5.5), hololens-8 (+2.5) and object-8 (+0.2) but lost 0.9 on
+    # (vggt +3.5, pi3 +5.2, mapanything +5.5), hololens-8 (+2.5) and object-8 (+0.2) but lost 0.9 on
     # outdoor-8 (one scene -4.7), where the prior's error dwarfs X_s's and the fit reads the prior's
     # own variation with q as X_s's
     precision: bool = False
     # alpha <= (cap x the median reprojection error)^2 (``error_model``). Dev, as above, cap 0.5 / 0.75 /
     # 1.0 / none: indoor vggt 60.78 / 61.52 / 61.64 / 61.06, pi3 71.25 / 72.83 / 73.35 / 73.29, object
     # 42.07 / 41.52 / 41.60 / 41.61, hololens 30.97 / 31.60 / 31.99 / 32.39, outdoor 23.17 / 22.70 /
-    # 22.42 / 21.42 with its worst scene -0.6 / -1.9 / -3.4 / -11.2 against the unweighted field
+    # 22.42 / 21.42 with its worst scene -0.6 / -1.9 / -3.4 / -11.2 against the unweighted field (before
+    # ``fit_error_model`` bounded a zero beta, which changed dev object-8 scenes 0 and 4 alone)
     precision_cap: float = 0.75
 
 
@@ -224,8 +225,8 @@ def error_model(aligned: Tensor, sfm: SfMResult, cap: float = 0.0, max_links: in
 
     ``cap`` > 0 bounds alpha by (cap x X_s's median reprojection error)^2: where the prior's error is
     much larger than X_s's everywhere, the disagreements are the prior's alone and do not say how
-    X_s's grows with q. Returns None where the fit finds no error of the prior (its lower bound):
-    nothing then tells the two apart, and the links count as exact.
+    X_s's grows with q. Returns None where the links do not disagree with the prior at all: nothing
+    then tells the two apart, and the links count as exact.
     """
     mask = sfm.guidance_mask
     q = link_uncertainty(sfm)
@@ -302,12 +303,20 @@ def view_depth(cameras: Cameras, i: int, points: Tensor) -> Tensor:
     return points @ ext[2, :3] + ext[2, 3]
 
 
+RESOLUTION = 1e-6  # relative disagreement (per axis) below which X_s and the prior agree: float32 rounding
+
+
 def fit_error_model(res: Tensor, q: Tensor, bins: int = 10, max_links: int = 200_000) -> tuple[float, float]:
     """(beta, alpha) of E |r|^2 / 3 = beta + alpha q^2 over the links' relative disagreements r (L, 3), q (L,).
 
     Links are binned by q (quantiles); a bin's per-axis variance is its median |r|^2 over the
     chi-square(3) median (robust to X_s's outliers), and a non-negative least-squares line through the
-    bins, in relative terms (every bin counts alike), gives both.
+    bins, in relative terms (every bin counts alike), gives both. Where the line's intercept is zero
+    the prior's error is below what the bins resolve, and beta is its bound, the variance of the
+    best-triangulated bin (the disagreement there is the prior's error and X_s's together; zero where
+    that is under ``RESOLUTION``, float32 rounding, and nothing tells the two apart): the prior
+    then counts as better than X_s's best links, not as worthless (dev: object-8 scenes 0 and 4 13.73 ->
+    13.73 and 13.98 -> 14.43 AUC@5 against the unweighted field the model used to fall back to).
     """
     from scipy.optimize import nnls
 
@@ -321,4 +330,6 @@ def fit_error_model(res: Tensor, q: Tensor, bins: int = 10, max_links: int = 200
     x = np.array([np.median(qq[g]) for g in groups])
     scale = 1.0 / np.maximum(v, 1e-300)
     (beta, alpha), _ = nnls(np.stack([np.ones_like(x), x], 1) * scale[:, None], v * scale)
+    if not beta > 0 and v[0] > RESOLUTION**2:
+        beta = float(v[0])
     return float(beta), float(alpha)
