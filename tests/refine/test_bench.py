@@ -31,7 +31,10 @@ def test_bench_refine_writes_json_and_the_baseline_beats_the_prior(data_dir, tmp
     res = json.loads(out.read_text())
     assert res["num_scenes"] == 1 and res["xs_source"] == "synthetic"
     assert res["auc5_baseline"] > res["auc5_prior"] and res["auc10_baseline"] >= res["auc10_prior"]
-    assert "| s0 |" in capsys.readouterr().out and res["baseline_precision"] is False
+    assert res["scenes_above_prior_baseline"] == 1 and "ggpt" not in "".join(k for k in res if k.startswith("scenes_"))
+    printed = capsys.readouterr().out
+    assert "| s0 |" in printed and "scenes above the prior (AUC@5): baseline 1/1" in printed
+    assert res["baseline_precision"] is False
     rc = main(["bench", "refine", "--data", str(data_dir), "--json", str(out), "--xs", "synthetic", "--no-timing",
                "--no-ggpt", "--baseline-precision"])
     weighted = json.loads(out.read_text())
@@ -84,6 +87,8 @@ def test_bench_refine_ggpt_keys_untrained_network_equals_its_input(data_dir, tmp
     assert row["auc10_ggpt_baseline"] == pytest.approx(row["auc10_baseline"], abs=1e-3)
     assert abs(row["auc5_ggpt"] - row["auc5_prior"]) < 1.0
     assert res["checkpoint"] == ck and res["checkpoint_baseline"] == ck
+    assert res["scenes_above_prior_ggpt_baseline"] == int(row["auc5_ggpt_baseline"] > row["auc5_prior"])
+    assert res["scenes_above_prior_ggpt"] == int(row["auc5_ggpt"] > row["auc5_prior"])
 
 
 def test_bench_refine_prior_profile_and_xs_cache(data_dir, tmp_path, monkeypatch, make_gt, make_prior):

@@ -234,6 +234,14 @@ def default_checkpoints(args: argparse.Namespace) -> tuple[str | None, str | Non
     return (str(prior) if prior else None), (str(base) if base else None)
 
 
+def above_prior(rows: list[dict]) -> dict[str, int]:
+    """Per refiner measured on every scene (baseline, ggpt, ggpt_baseline): how many scenes it left above
+    the prior's AUC@5 (issue 10's bar for a good prior is 7 of 8)."""
+    names = [k[len("auc5_"):] for k in COLUMNS if k.startswith("auc5_") and k != "auc5_prior"]
+    return {n: sum(r[f"auc5_{n}"] > r["auc5_prior"] for r in rows) for n in names
+            if all(f"auc5_{n}" in r for r in rows)}
+
+
 def run(args: argparse.Namespace) -> int:
     from ggpt.synth.generate import prior_filename
 
@@ -261,15 +269,18 @@ def run(args: argparse.Namespace) -> int:
         raise FileNotFoundError(f"bench refine: no usable scenes under {args.data}")
     keys = [k for k in COLUMNS if k.startswith("auc") or k.endswith("time_s")]
     mean = {k: sum(r[k] for r in rows) / len(rows) for k in keys if all(k in r for r in rows)}
+    above = above_prior(rows)
     sources = sorted({r["xs_source"] for r in rows})
     result = {"bench": "refine", "data": str(args.data), "xs_source": sources[0] if len(sources) == 1 else "mixed",
               "prior_profile": args.prior_profile, "baseline_precision": args.baseline_precision, "checkpoint": checkpoint, "checkpoint_baseline": checkpoint_baseline,
-              "num_scenes": len(rows), **mean, "scenes": rows}
+              "num_scenes": len(rows), **mean, **{f"scenes_above_prior_{k}": v for k, v in above.items()},
+              "scenes": rows}
     if not args.no_timing:
         result.update(time_ggpt(*first_views(*timing_case, args.timing_views), checkpoint, args.timing_model, cfg))
     write_json(args.json, result)
     table_rows = rows + [{"scene": "mean", **mean}]
     print(markdown_table(table_rows, [c for c in COLUMNS if any(c in r for r in table_rows)]))
+    print("\nscenes above the prior (AUC@5): " + ", ".join(f"{k} {v}/{len(rows)}" for k, v in above.items()))
     if not args.no_timing:
         print(f"\nGGPT cost on {result['timing_scene']} ({result['timing_views']} views, {result['timing_model']}, "
               f"dense stride {result['dense_stride']}, max guidance {result['max_guidance']}): "
