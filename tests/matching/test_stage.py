@@ -139,7 +139,7 @@ def test_ncc_start_is_searched_once_a_pair_with_the_flows_own_result(plane, monk
     counted.__wrapped__ = default.ncc_shift
     monkeypatch.setattr(default, "ncc_shift", counted)
     monkeypatch.setattr(stage, "ncc_shift", counted)
-    once = match_views(views, prior, config)
+    once = match_views(views, prior, MatchConfig(workers=2).with_shift_search("ncc"))  # the starts on threads too
     hoisted = len(calls)
     calls.clear()
     monkeypatch.setattr(stage, "shared_ncc_shift", lambda *a: None)  # every flow searches its own start
