@@ -174,15 +174,17 @@ def residual_field(query: Tensor, src: Tensor, res: Tensor, sigma: float,
     d, j = tree.query(query.double().numpy(), k=k, workers=-1)
     if k == 1:
         d, j = d[:, None], j[:, None]
-    field, share = _kernel_mean(d, j, res_np, sigma, config.prior_weight)
-    if var is not None:
+    if var is None:
+        field, share = _kernel_mean(d, j, res_np, sigma, config.prior_weight)
+    else:  # the kernel weights once, for the share and the precision-weighted mean
         prec = 1.0 / np.maximum(var.double().numpy(), 1e-300)
         wgt = np.exp(-0.5 * (d / sigma) ** 2)
+        wsum = wgt.sum(1)
         wp = wgt * prec[j]
         mean = np.einsum("qk,qkc->qc", wp, res_np[j]) / np.maximum(wp.sum(1), 1e-300)[:, None]
-        pbar = wp.sum(1) / np.maximum(wgt.sum(1), 1e-300)
+        pbar = wp.sum(1) / np.maximum(wsum, 1e-300)
         vp = var_prior.double().numpy()
-        share = share * np.where(vp > 0, pbar * vp / (pbar * vp + 1.0), 0.0)
+        share = wsum / (wsum + config.prior_weight) * np.where(vp > 0, pbar * vp / (pbar * vp + 1.0), 0.0)
         field = mean * share[:, None]
     return torch.from_numpy(field).to(query), torch.from_numpy(share).float()
 
