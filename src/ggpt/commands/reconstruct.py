@@ -29,7 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="GGPT weights folder for --refine ggpt / ggpt_baseline (default: the shipped ones)")
     p.add_argument("--baseline-precision", action="store_true",
                    help="--refine baseline: weigh X_s's links by their rays' angle against the prior's error (off by "
-                        "default: better on indoor, object and real windows, 0.9 AUC@5 worse outdoors; README)")
+                        "default: better on indoor, object and real windows, 0.9 AUC@5 worse outdoors; docs/refinement.md)")
     p.add_argument("--intrinsics", type=Path, default=None,
                    help="known K: (3, 3) for all or (N, 3, 3) per image at the original size, pixel centre (0, 0) "
                         "(.npy/.txt/.json); BA keeps it fixed")

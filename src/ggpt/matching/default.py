@@ -51,7 +51,7 @@ class FlowMatcherConfig:
     # "ncc" puts 6.9 -> 19.8 % within 2 px (ring-8 scene 0), 45.5 -> 54.1, 40.4 -> 54.0, 14.9 -> 22.0
     # (scenes 1-3), indoor-8 scene 0 60.2 -> 63.5, object-8 scenes 0-1 11.5 -> 17.1 and 28.2 -> 29.7,
     # at the same time per pair. It is not the default: every split's bench (``ggpt bench sfm
-    # --shift-search ncc``, README "Grounding") gained match coverage and most gained pose AUC@5 (ring-8
+    # --shift-search ncc``, docs/grounding.md) gained match coverage and most gained pose AUC@5 (ring-8
     # 68.8 -> 74.5, hololens-8 75.4 -> 76.0), but with more matches BA ran on more smooth objects and
     # six scenes ended more than 5 below their prior (object-4 twice, object-8, ring-4, realistic-4,
     # hololens-4), object-4's mean 3.3 below it

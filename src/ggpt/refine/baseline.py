@@ -74,7 +74,7 @@ class BaselineConfig:
     # AUC@5 (cached SfM X_s) without -> with it: indoor-8 vggt 58.47 -> 61.52, pi3 67.43 -> 72.83 (all 8
     # scenes above the prior, 7 before), object-8 40.24 -> 41.58, hololens-8 29.57 -> 31.60, dev16
     # outdoor-8 (16 scenes) 22.43 -> 22.70; worst scene -1.9 (outdoor), -0.9 elsewhere. Not the default:
-    # on the evaluation splits (``ggpt bench refine --baseline-precision``, README) it gained on indoor-8
+    # on the evaluation splits (``ggpt bench refine --baseline-precision``, docs/refinement.md) it gained on indoor-8
     # (vggt +3.5, pi3 +5.2, mapanything +5.5), hololens-8 (+2.5) and object-8 (+0.2) but lost 0.9 on
     # outdoor-8 (one scene -4.7), where the prior's error dwarfs X_s's and the fit reads the prior's
     # own variation with q as X_s's

@@ -32,7 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="correct the prior's starting warps by SIFT matches + PnP first (ggpt.matching.sparse)")
     p.add_argument("--shift-search", choices=["phase", "ncc"], default=None,
                    help="how the flows' starting warp is shifted globally: phase correlation (default) or an NCC "
-                        "search over +-48 px (narrow fields of view; README, Grounding)")
+                        "search over +-48 px (narrow fields of view; docs/grounding.md)")
     p.add_argument("--pairs", choices=["auto", "all"], default="auto",
                    help="auto: each view matched to its --partners best views by the prior's co-visibility "
                         "(every pair up to 8 views); all: every pair")
