@@ -1,3 +1,4 @@
+from dataclasses import replace
 from types import SimpleNamespace
 
 import pytest
@@ -65,3 +66,59 @@ def test_pycolmap_shims_accept_both_layouts():
     assert _ceres(old) is old and _ceres(new) is old
     summary = SimpleNamespace(final_cost=1.0)
     assert _ceres_summary(summary) is summary and _ceres_summary(SimpleNamespace(ceres_summary=summary)) is summary
+
+
+def test_the_focal_prior_residuals_and_jacobian_match_a_slow_twin():
+    import numpy as np
+
+    from ggpt.sfm.bundle_adjustment import _focal_prior_cost
+
+    sigma = 0.005
+    for f0, idx, params in (((412.0,), (0,), np.array([420.0, 259.0, 194.0])),  # SIMPLE_PINHOLE f
+                            ((412.0, 409.0), (0, 1), np.array([420.0, 405.0, 259.0, 194.0]))):  # PINHOLE fx, fy
+        m, n = len(idx), len(params)
+        cost = _focal_prior_cost(f0, idx, sigma, n)
+        assert cost.num_residuals() == m and list(cost.parameter_block_sizes()) == [n]
+        res, jac = np.zeros(m), np.zeros(m * n)
+        assert cost.Evaluate([params], res, [jac])
+        for r, (j, f) in enumerate(zip(idx, f0)):  # the written-out residuals
+            assert res[r] == pytest.approx((params[j] - f) / (sigma * f))
+        h = 1e-3  # central differences of the residuals, one parameter at a time
+        for j in range(n):
+            up, down, r_up, r_down = params.copy(), params.copy(), np.zeros(m), np.zeros(m)
+            up[j] += h
+            down[j] -= h
+            cost.Evaluate([up], r_up, None)
+            cost.Evaluate([down], r_down, None)
+            assert np.allclose(jac.reshape(m, n)[:, j], (r_up - r_down) / (2 * h), atol=1e-9)
+
+
+@pytest.mark.parametrize("model,shared", [("SIMPLE_PINHOLE", True), ("PINHOLE", False)])
+def test_a_prior_on_the_focal_holds_it_only_as_far_as_the_tracks_are_indifferent(room, model, shared):
+    tracks, points = _ba_inputs(room)
+    prior_cams = perturb_cameras(room.cameras, rot_deg=1.0, trans=0.05)
+    prior_cams.intrinsics[:, :2, :2] *= 1.02  # a 2 % focal error the exact tracks observe
+    f_start = float(prior_cams.intrinsics[:, 0, 0].mean())
+
+    def focal_error(config):
+        config = replace(config, camera_model=model, shared_camera=shared)
+        res = bundle_adjust(prior_cams, points, tracks, config=config)
+        assert res.converged and res.info["focal_prior"] == (config.focal_prior if config.refine_focal else 0.0)
+        f = res.cameras.intrinsics[:, :2, :2].diagonal(dim1=1, dim2=2)  # (N, 2) fx, fy of every view
+        true = room.cameras.intrinsics[:, :2, :2].diagonal(dim1=1, dim2=2)
+        start = prior_cams.intrinsics[:, :2, :2].diagonal(dim1=1, dim2=2).mean(0) if shared else \
+            prior_cams.intrinsics[:, :2, :2].diagonal(dim1=1, dim2=2)
+        worst = lambda x: float(x[x.abs().argmax() // x.shape[1], x.abs().argmax() % x.shape[1]])  # noqa: E731
+        return worst(f / true - 1.0), worst(f / start - 1.0)
+
+    free, _ = focal_error(BAConfig())
+    _, held = focal_error(BAConfig(focal_prior=1e-6))  # a prior far tighter than anything the tracks say
+    assert abs(free) < 1e-3 and abs(held) < 1e-4
+    # in between, the tighter the prior, the nearer the start the focal ends (the room's walls are
+    # shallow, so its few tracks observe the focal weakly: 5 % -> 0.2 % off, 1 % -> 1.4 % off)
+    loose, _ = focal_error(BAConfig(focal_prior=0.05))
+    tight, _ = focal_error(BAConfig(focal_prior=0.01))
+    # (every view's fx and fy, the worst one; with a camera per view each focal is seen by fewer tracks)
+    assert abs(free) < loose < min(tight, 0.02 - 1e-3) and tight < 0.025
+    _, fixed = focal_error(BAConfig(refine_focal=False, focal_prior=0.01))  # no prior without a free focal
+    assert fixed == pytest.approx(0.0, abs=1e-6)

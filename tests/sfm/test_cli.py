@@ -67,3 +67,22 @@ def test_ggpt_sfm_partners_default_is_the_match_config_default(monkeypatch, tmp_
         with pytest.raises(RuntimeError, match="stop after the configuration"):
             main(["sfm", str(tmp_path / "scene"), "--out", str(tmp_path / "out"), "--width", "32", *extra])
         assert seen[-1] == expected
+
+
+def test_ggpt_sfm_shallow_focal_prior_reaches_the_sfm_config(monkeypatch, tmp_path):
+    import ggpt.pipeline
+    from ggpt.sfm import SfMConfig
+
+    seen = []
+
+    def fake_ground(views, prior, match, config):
+        seen.append(config.shallow_focal_prior)
+        raise RuntimeError("stop after the configuration")
+
+    monkeypatch.setattr(ggpt.pipeline, "ground", fake_ground)
+    room = box_room(2, 32, 24)
+    write_scene(Scene(room.views, prior=room.prior(room.cameras)), tmp_path / "scene")
+    for extra, expected in (([], SfMConfig().shallow_focal_prior), (["--shallow-focal-prior", "0.005"], 0.005)):
+        with pytest.raises(RuntimeError, match="stop after the configuration"):
+            main(["sfm", str(tmp_path / "scene"), "--out", str(tmp_path / "out"), "--width", "32", *extra])
+        assert seen[-1] == expected

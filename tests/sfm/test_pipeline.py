@@ -148,16 +148,22 @@ def test_depth_relief_matches_the_slow_twin_and_gates_the_focal():
         slow.append((q90 - q10) / q50)
     assert abs(depth_relief(pts, view, cams, [0, 1, 2]) - sorted(slow)[1]) < 1e-5
     assert np.isnan(depth_relief(pts[:5], view[:5], cams, [0, 1, 2]))  # too few points to say
-    # the box room's walls are shallow from every camera (relief 0.26): BA keeps the prior's focal;
-    # asked for no relief, it refines it
+    # the box room's walls are shallow from every camera (relief 0.26): BA keeps the prior's focal (by
+    # default) or refines it under a tight prior at the prior's; asked for no relief, it refines it freely
     room = box_room(6, 96, 72, noise_px=0.2)
     prior = room.prior(perturb_cameras(room.cameras, 1.0, 0.05), point_noise=0.05)
-    shallow = run_sfm(room.views, prior, room.matches)
-    assert 0.1 < shallow.ba_report["ba_depth_relief"] < 0.4 and shallow.ba_converged
-    assert not shallow.ba_report["ba_refine_focal"]
-    assert torch.allclose(shallow.cameras.intrinsics[:, 0, 0], prior.cameras.intrinsics[:, 0, 0].mean().expand(6))
+    start = prior.cameras.intrinsics[:, 0, 0].mean()
+    fixed = run_sfm(room.views, prior, room.matches)
+    assert 0.1 < fixed.ba_report["ba_depth_relief"] < 0.4 and fixed.ba_converged
+    assert not fixed.ba_report["ba_refine_focal"] and fixed.ba_report["ba_focal_prior"] == 0.0
+    assert torch.allclose(fixed.cameras.intrinsics[:, 0, 0], start.expand(6))
+    shallow = run_sfm(room.views, prior, room.matches, SfMConfig(shallow_focal_prior=0.005))
+    assert shallow.ba_converged and shallow.ba_report["ba_refine_focal"]
+    assert shallow.ba_report["ba_focal_prior"] == 0.005
+    assert shallow.ba_report["ba_focal"].startswith("regularised") and "relief" in shallow.ba_report["ba_focal"]
+    assert (shallow.cameras.intrinsics[:, 0, 0] / start - 1).abs().max() < 0.05
     free = run_sfm(room.views, prior, room.matches, SfMConfig(deep_min_relief=0.0))
-    assert free.ba_converged and free.ba_report["ba_refine_focal"]
+    assert free.ba_converged and free.ba_report["ba_refine_focal"] and free.ba_report["ba_focal_prior"] == 0.0
     assert not torch.allclose(free.cameras.intrinsics[:, 0, 0], prior.cameras.intrinsics[:, 0, 0])
 
 
@@ -196,3 +202,23 @@ def test_the_focal_is_free_only_where_the_caller_the_field_of_view_and_the_relie
         assert not free and "relief" in why
     given = SfMConfig(focal_min_fov_deg=0.0, ba=BAConfig(refine_focal=False))
     assert focal_is_free(cams, views, 0.5, given) == (False, "fixed (given)")
+
+
+def test_the_focal_gets_a_prior_only_where_the_relief_alone_would_fix_it():
+    from ggpt.sfm.pipeline import focal_is_free, shallow_focal_prior
+
+    room = box_room(4, 96, 72)
+    cams, views = room.cameras, [0, 1, 2, 3]
+    fov = float(torch.rad2deg(2 * torch.atan(cams.width / 2 / cams.intrinsics[:, 0, 0].double().mean())))
+    assert SfMConfig().shallow_focal_prior == 0.0  # opt-in: by default the relief fixes the focal
+    sigma = 0.005
+    wide = SfMConfig(focal_min_fov_deg=fov - 1.0, shallow_focal_prior=sigma)
+    for relief in (0.39, float("nan")):  # shallow, or nothing to measure: the relief would fix it
+        assert not focal_is_free(cams, views, relief, wide)[0]
+        assert shallow_focal_prior(cams, views, relief, wide) == sigma
+    assert focal_is_free(cams, views, 0.5, wide)[0] and shallow_focal_prior(cams, views, 0.5, wide) == 0.0
+    narrow = SfMConfig(focal_min_fov_deg=fov + 1.0, shallow_focal_prior=sigma)  # fixed for the field of view
+    assert shallow_focal_prior(cams, views, 0.2, narrow) == 0.0
+    given = SfMConfig(focal_min_fov_deg=0.0, ba=BAConfig(refine_focal=False), shallow_focal_prior=sigma)
+    assert shallow_focal_prior(cams, views, 0.2, given) == 0.0
+    assert shallow_focal_prior(cams, views, 0.2, SfMConfig(focal_min_fov_deg=0.0, shallow_focal_prior=0.0)) == 0.0

@@ -192,7 +192,7 @@ def run_bench(args) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     torch.manual_seed(0)
-    cfg = SfMConfig(ba=BAConfig(loss_scale_px=args.loss_scale))
+    cfg = SfMConfig(ba=BAConfig(loss_scale_px=args.loss_scale), shallow_focal_prior=args.shallow_focal_prior)
     rows["ba_synthetic_8views"] = bench_ba_synthetic(config=cfg)
     rows["dlt_vs_pycolmap"] = compare_dlt_with_pycolmap(*synthetic_tracks(args.dlt_points),
                                                          colmap_points=args.colmap_points)
@@ -331,4 +331,7 @@ def register_bench(sub) -> None:
     p.add_argument("--sparse-init", action="store_true", help="SIFT + PnP correction of the starting warps")
     p.add_argument("--shift-search", choices=("phase", "ncc"), default=None,
                    help="how the flows' starting warp is shifted globally (default: the matcher's)")
+    p.add_argument("--shallow-focal-prior", type=float, default=0.0, metavar="SIGMA",
+                   help="refine the focal under a prior of this relative std where the depth relief alone would "
+                        "fix it (SfMConfig.shallow_focal_prior; 0: fixed, the default)")
     p.set_defaults(func=run_bench)

@@ -25,6 +25,13 @@ pycolmap 3.12 and 4.x differ in two places, handled by the shims below: the Cere
 (loss, solver) moved from ``BundleAdjustmentOptions`` to ``BundleAdjustmentOptions.ceres``, and
 ``BundleAdjuster.solve()`` returns a ``BundleAdjustmentSummary`` wrapping the Ceres summary.
 (``Image.cam_from_world`` became a method; ``ggpt.io.colmap.cam_from_world`` handles that.)
+
+A focal length that the tracks barely observe can be refined under a prior instead of being
+fixed or left free (``BAConfig.focal_prior``): one more residual per focal parameter of each
+camera, (f - f0) / (sigma f0) with f0 its starting value, added to pycolmap's own Ceres problem (``_FocalPrior``; it needs
+``create_default_ceres_bundle_adjuster``, pycolmap 4.x; with 3.12 the focal stays fixed and the log
+says so). Against thousands of pixel residuals it only decides where the images are indifferent
+to the focal, and lets it move where they are not.
 """
 
 from __future__ import annotations
@@ -51,6 +58,10 @@ class BAConfig:
     shared_camera: bool = True  # one intrinsics for all views (False: one camera per view)
     refine_focal: bool = True  # whether the focal is observable is the SfM stage's call (``ggpt.sfm.pipeline.focal_is_free``)
     refine_principal_point: bool = False
+    # with refine_focal: relative std of a Gaussian prior on each camera's focal at its starting value
+    # (0: none, the focal as free as the tracks make it); the SfM stage sets it where the tracked
+    # surface is too shallow to observe the focal (``SfMConfig.shallow_focal_prior``)
+    focal_prior: float = 0.0
     loss_scale_px: float = 1.0  # Cauchy scale of L_r, in pixels of reprojection error (module docstring)
     # DESIGN: 1e-6 instead of Ceres' default took 16 s -> 3 s; 1e-4 (two passes) took 4.6 s -> 0.7 s
     # on the sample and 1.6 s -> 0.4 s on indoor-4/0003 with the same pose AUC and camera errors
@@ -104,6 +115,49 @@ def ba_options(config: BAConfig):
     ceres.solver_options.max_num_iterations = config.max_iterations
     ceres.solver_options.num_threads = config.num_threads
     return opts
+
+
+def _focal_prior_cost(f0: tuple[float, ...], idx: tuple[int, ...], sigma: float, size: int):
+    """A Ceres cost function of one camera's parameter block (``size`` parameters): one residual
+    (p[j] - f0) / (sigma f0) per focal parameter j in ``idx`` (SIMPLE_PINHOLE f; PINHOLE fx, fy),
+    ``f0`` their starting values."""
+    import pyceres
+
+    class _FocalPrior(pyceres.CostFunction):
+        def __init__(self) -> None:
+            super().__init__()
+            self.set_num_residuals(len(idx))
+            self.set_parameter_block_sizes([size])
+
+        def Evaluate(self, parameters, residuals, jacobians):  # noqa: N802 (Ceres' name)
+            for r, (j, f) in enumerate(zip(idx, f0)):
+                residuals[r] = (parameters[0][j] - f) / (sigma * f)
+            if jacobians is not None and jacobians[0] is not None:
+                jacobians[0][:] = 0.0  # row-major (residuals, parameters)
+                for r, (j, f) in enumerate(zip(idx, f0)):
+                    jacobians[0][r * size + j] = 1.0 / (sigma * f)
+            return True
+
+    return _FocalPrior()
+
+
+def _adjuster(opts, ba_config, rec, config: BAConfig, focal0: dict[int, tuple[float, ...]], keep: list):
+    """pycolmap's default bundle adjuster, with ``config.focal_prior`` on every camera's focal
+    (centred at ``focal0``, by camera id). The cost objects go into ``keep``: Ceres does not own
+    them, so they must outlive the solve."""
+    import pycolmap
+
+    if not (config.refine_focal and config.focal_prior > 0):
+        return pycolmap.create_default_bundle_adjuster(opts, ba_config, rec)
+    adjuster = pycolmap.create_default_ceres_bundle_adjuster(opts, ba_config, rec)
+    for cam_id, f0 in focal0.items():
+        camera = rec.camera(cam_id)
+        params = camera.params
+        if adjuster.problem.has_parameter_block(params):
+            cost = _focal_prior_cost(f0, tuple(camera.focal_length_idxs()), config.focal_prior, len(params))
+            keep.append(cost)
+            adjuster.problem.add_residual_block(cost, None, [params])
+    return adjuster
 
 
 def build_reconstruction(cameras: Cameras, views: list[int], points: Tensor, tracks: Tracks, config: BAConfig):
@@ -190,7 +244,14 @@ def bundle_adjust(cameras: Cameras, points: Tensor, tracks: Tracks, views: list[
     if num_tracks < config.min_tracks:
         return _failed(cameras, f"only {num_tracks} tracks seen in >= 2 views (need {config.min_tracks})",
                        num_tracks, num_obs)
+    if config.refine_focal and config.focal_prior > 0 and not hasattr(pycolmap, "create_default_ceres_bundle_adjuster"):
+        log.warning("BA: this pycolmap (%s) cannot take a prior on the focal; the focal stays fixed",
+                    getattr(pycolmap, "__version__", "?"))
+        config = replace(config, refine_focal=False)
     opts = ba_options(config)
+    focal0 = {int(cam_id): tuple(float(cam.params[j]) for j in cam.focal_length_idxs())
+              for cam_id, cam in rec.cameras.items()}
+    costs: list = []
     t0 = time.perf_counter()
     init, iterations = float("nan"), 0
     held = sorted(set(held) & set(views))
@@ -203,7 +264,7 @@ def bundle_adjust(cameras: Cameras, points: Tensor, tracks: Tracks, views: list[
             ba_config.set_constant_rig_from_world_pose(rec.image(i + 1).frame_id)
         if not held:
             ba_config.fix_gauge(getattr(pycolmap.BundleAdjustmentGauge, gauge))
-        summary = _ceres_summary(pycolmap.create_default_bundle_adjuster(opts, ba_config, rec).solve())
+        summary = _ceres_summary(_adjuster(opts, ba_config, rec, config, focal0, costs).solve())
         init = float(summary.initial_cost) if k == 0 else init
         iterations += int(summary.num_successful_steps + summary.num_unsuccessful_steps)
     t_solve = time.perf_counter() - t0
@@ -220,7 +281,8 @@ def bundle_adjust(cameras: Cameras, points: Tensor, tracks: Tracks, views: list[
     improved = np.isfinite(final) and (final < init or final == init == 0.0)
     result = BAResult(cameras, False, init, final, iterations, num_tracks, num_obs, summary.message,
                       {"termination": str(summary.termination_type), "time_build_s": t_build,
-                       "time_solve_s": t_solve, "held_views": held, "refine_focal": config.refine_focal})
+                       "time_solve_s": t_solve, "held_views": held, "refine_focal": config.refine_focal,
+                       "focal_prior": config.focal_prior if config.refine_focal else 0.0})
     if not (finite and improved):
         why = "non-finite cameras" if not finite else f"final cost {final:.4g} not below initial {init:.4g}"
         return _failed(cameras, why, num_tracks, num_obs, result)

@@ -33,6 +33,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--shift-search", choices=["phase", "ncc"], default=None,
                    help="how the flows' starting warp is shifted globally: phase correlation (default) or an NCC "
                         "search over +-48 px (narrow fields of view; docs/grounding.md)")
+    p.add_argument("--shallow-focal-prior", type=float, default=0.0, metavar="SIGMA",
+                   help="refine the focal under a Gaussian prior of this relative std where only the depth relief "
+                        "keeps it fixed (0, the default: fixed); helped real captures whose stated focal is a few "
+                        "percent off, hurt synthetic shallow objects (docs/grounding.md)")
     p.add_argument("--pairs", choices=["auto", "all"], default="auto",
                    help="auto: each view matched to its --partners best views by the prior's co-visibility "
                         "(every pair up to 8 views); all: every pair")
@@ -66,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValidationError(f"scene {args.scene}: no prior.npz; run a prior first (SfM starts from its cameras)")
     config = SfMConfig(anchors=AnchorConfig(per_view=args.anchors, saliency=args.saliency),
                        ba=BAConfig(camera_model=args.camera_model, shared_camera=not args.per_view_cameras),
-                       run_ba=not args.no_ba)
+                       run_ba=not args.no_ba, shallow_focal_prior=args.shallow_focal_prior)
     match = MatchConfig(matcher=args.matcher, second=args.second, sparse_init=args.sparse_init, pairs=args.pairs,
                         pair_rank=args.pair_rank)
     if args.partners is not None:

@@ -56,6 +56,18 @@ class SfMConfig:
     # ... and only at fields of view at least this wide: at narrow ones the focal trades with the
     # distance to the scene and BA drifts along that valley (module docstring of ggpt.sfm.acceptance)
     focal_min_fov_deg: float = 40.0
+    # where only the relief keeps the focal from being refined (the field of view is wide enough and
+    # the caller did not fix it), BA may refine it under a Gaussian prior of this relative std at the
+    # prior's focal (0: fixed). Not the default. On the dev split (hololens-8's seven windows and
+    # object-8's eight scenes, pose AUC@5 after the stage; every other dev scene has relief >= 0.4 or
+    # a narrow field of view; prior 31.5 / 72.3): fixed 60.4 / 75.0, 0.02 64.1 / 73.6, 0.005 64.0 /
+    # 77.1 with every scene at or above the fixed focal's (hololens 00058, relief 0.18, 34.3 -> 59.3,
+    # its focal 3 % under the prior's). On the evaluation splits with 0.005 (docs/grounding.md) the
+    # real windows gain (hololens-4 57.9 -> 60.0, hololens-8 75.5 -> 77.1, hololens-16 74.0 -> 75.5)
+    # and the synthetic shallow ones lose (object-4 72.5 -> 68.3, object-16 79.9 -> 78.8, object-8
+    # 75.4 -> 74.6, indoor-4 78.3 -> 77.1): where free, the real windows' focal ends 2-3 % under
+    # their stated one, while a synthetic prior's focal is already as good as shallow tracks can say
+    shallow_focal_prior: float = 0.0
     # the sparse evidence (SIFT) that BA's acceptance test reads is matched on every pair of views up
     # to this many views (about 15 ms a pair here), beyond it on the dense matcher's pairs only: a
     # view the pair selection gave few partners may still have sparse matches to others (dev
@@ -172,14 +184,17 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
     relief = depth_relief(init, anchor_view, prior.cameras, included)
     report["ba_depth_relief"] = relief
     free, why = focal_is_free(prior.cameras, included, relief, config)
-    ba_config, acceptance = replace(config.ba, refine_focal=free), config.acceptance
+    sigma = shallow_focal_prior(prior.cameras, included, relief, config)
+    if sigma > 0:
+        free, why = True, f"regularised (prior {sigma:g} of its value; {why.removeprefix('fixed (')}"
+    ba_config, acceptance = replace(config.ba, refine_focal=free, focal_prior=sigma), config.acceptance
     if relief >= config.deep_min_relief:  # a deep surface: BA is well posed, its trust region wider
         acceptance = replace(acceptance, max_rotation_change_deg=max(acceptance.max_rotation_change_deg,
                                                                      acceptance.max_rotation_change_deep_deg))
     ba = bundle_adjust(prior.cameras, init, tracks, included, ba_config, held=weak)
     log.info("BA: %d tracks, %d observations, cost %.4g -> %.4g in %d iterations (%s); focal %s", ba.num_tracks,
              ba.num_observations, ba.initial_cost, ba.final_cost, ba.iterations, ba.message or "solved", why)
-    report.update(ba_iterations=ba.iterations, ba_refine_focal=free, ba_focal=why)
+    report.update(ba_iterations=ba.iterations, ba_refine_focal=free, ba_focal_prior=sigma, ba_focal=why)
     if not ba.converged:
         return prior.cameras, {**report, "ba_decision": "failed", "ba_reason": ba.message}
     @functools.cache  # once for every acceptance test of this stage, retries included
@@ -228,6 +243,17 @@ def focal_is_free(cameras: Cameras, views: list[int], relief: float, config: SfM
     if not relief >= config.deep_min_relief:
         return False, f"fixed (depth relief {relief:.3g} < {config.deep_min_relief:g})"
     return True, f"refined (field of view {fov:.3g} deg, depth relief {relief:.3g})"
+
+
+def shallow_focal_prior(cameras: Cameras, views: list[int], relief: float, config: SfMConfig) -> float:
+    """The relative std of the prior BA puts on the focal where only the depth relief keeps it
+    from being refined (``config.shallow_focal_prior``), else 0: where the focal is free, or fixed
+    because the caller gave it or the field of view is too narrow."""
+    if config.shallow_focal_prior <= 0 or not config.ba.refine_focal:
+        return 0.0
+    if not field_of_view_deg(cameras, views) >= config.focal_min_fov_deg or relief >= config.deep_min_relief:
+        return 0.0
+    return float(config.shallow_focal_prior)
 
 
 def depth_relief(points: Tensor, view: Tensor, cameras: Cameras, views: list[int]) -> float:
