@@ -122,3 +122,16 @@ def test_a_prior_on_the_focal_holds_it_only_as_far_as_the_tracks_are_indifferent
     assert abs(free) < loose < min(tight, 0.02 - 1e-3) and tight < 0.025
     _, fixed = focal_error(BAConfig(refine_focal=False, focal_prior=0.01))  # no prior without a free focal
     assert fixed == pytest.approx(0.0, abs=1e-6)
+
+
+def test_without_the_means_for_a_focal_prior_the_focal_stays_fixed_and_the_log_says_so(room, monkeypatch, caplog):
+    import ggpt.sfm.bundle_adjustment as ba
+
+    tracks, points = _ba_inputs(room)
+    prior_cams = perturb_cameras(room.cameras, rot_deg=1.0, trans=0.05)
+    prior_cams.intrinsics[:, :2, :2] *= 1.02
+    monkeypatch.setattr(ba, "_can_take_focal_prior", lambda pycolmap: False)
+    res = bundle_adjust(prior_cams, points, tracks, config=BAConfig(focal_prior=0.01))
+    assert res.converged and not res.info["refine_focal"] and res.info["focal_prior"] == 0.0
+    assert torch.allclose(res.cameras.intrinsics[:, 0, 0], prior_cams.intrinsics[:, 0, 0].mean().expand(4))
+    assert "cannot take a prior on the focal" in caplog.text

@@ -29,8 +29,8 @@ pycolmap 3.12 and 4.x differ in two places, handled by the shims below: the Cere
 A focal length that the tracks barely observe can be refined under a prior instead of being
 fixed or left free (``BAConfig.focal_prior``): one more residual per focal parameter of each
 camera, (f - f0) / (sigma f0) with f0 its starting value, added to pycolmap's own Ceres problem (``_FocalPrior``; it needs
-``create_default_ceres_bundle_adjuster``, pycolmap 4.x; with 3.12 the focal stays fixed and the log
-says so). Against thousands of pixel residuals it only decides where the images are indifferent
+``create_default_ceres_bundle_adjuster``, pycolmap 4.x, and pyceres; without them the focal stays
+fixed and the log says so). Against thousands of pixel residuals it only decides where the images are indifferent
 to the focal, and lets it move where they are not.
 """
 
@@ -149,6 +149,8 @@ def _adjuster(opts, ba_config, rec, config: BAConfig, focal0: dict[int, tuple[fl
 
     if not (config.refine_focal and config.focal_prior > 0):
         return pycolmap.create_default_bundle_adjuster(opts, ba_config, rec)
+    import pyceres  # noqa: F401 (registers ceres::Problem, the type of ``adjuster.problem``)
+
     adjuster = pycolmap.create_default_ceres_bundle_adjuster(opts, ba_config, rec)
     for cam_id, f0 in focal0.items():
         camera = rec.camera(cam_id)
@@ -158,6 +160,13 @@ def _adjuster(opts, ba_config, rec, config: BAConfig, focal0: dict[int, tuple[fl
             keep.append(cost)
             adjuster.problem.add_residual_block(cost, None, [params])
     return adjuster
+
+
+def _can_take_focal_prior(pycolmap) -> bool:
+    """Whether a focal prior can be added: pycolmap 4.x's Ceres adjuster and pyceres are both there."""
+    import importlib.util
+
+    return hasattr(pycolmap, "create_default_ceres_bundle_adjuster") and importlib.util.find_spec("pyceres") is not None
 
 
 def build_reconstruction(cameras: Cameras, views: list[int], points: Tensor, tracks: Tracks, config: BAConfig):
@@ -244,9 +253,9 @@ def bundle_adjust(cameras: Cameras, points: Tensor, tracks: Tracks, views: list[
     if num_tracks < config.min_tracks:
         return _failed(cameras, f"only {num_tracks} tracks seen in >= 2 views (need {config.min_tracks})",
                        num_tracks, num_obs)
-    if config.refine_focal and config.focal_prior > 0 and not hasattr(pycolmap, "create_default_ceres_bundle_adjuster"):
-        log.warning("BA: this pycolmap (%s) cannot take a prior on the focal; the focal stays fixed",
-                    getattr(pycolmap, "__version__", "?"))
+    if config.refine_focal and config.focal_prior > 0 and not _can_take_focal_prior(pycolmap):
+        log.warning("BA: this pycolmap (%s) or a missing pyceres cannot take a prior on the focal; the focal "
+                    "stays fixed", getattr(pycolmap, "__version__", "?"))
         config = replace(config, refine_focal=False)
     opts = ba_options(config)
     focal0 = {int(cam_id): tuple(float(cam.params[j]) for j in cam.focal_length_idxs())
