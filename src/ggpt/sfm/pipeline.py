@@ -59,11 +59,12 @@ class SfMConfig:
     # where only the relief keeps the focal from being refined (the field of view is wide enough and
     # the caller did not fix it), BA may refine it under a Gaussian prior of this relative std at the
     # prior's focal (0: fixed). Not the default. On the dev split (hololens-8's seven windows and
-    # object-8's eight scenes, pose AUC@5 after the stage; every other dev scene has relief >= 0.4 or
-    # a narrow field of view; prior 31.5 / 72.3): fixed 60.4 / 75.0, 0.02 64.1 / 73.6, 0.005 64.0 /
-    # 77.1 with every scene at or above the fixed focal's (hololens 00058, relief 0.18, 34.3 -> 59.3,
-    # its focal 3 % under the prior's). On the evaluation splits with 0.005 (docs/grounding.md) the
-    # real windows gain (hololens-4 57.9 -> 60.0, hololens-8 75.5 -> 77.1, hololens-16 74.0 -> 75.5)
+    # object-8's eight scenes, pose AUC@5 after the stage; dev ring-8 scene 1 95.7 either way; every
+    # other dev scene has relief >= 0.4 or a narrow field of view; prior 31.5 / 72.3): fixed 60.4 /
+    # 75.0, 0.02 64.1 / 73.6, 0.005 64.0 / 77.1 with every scene at or above the fixed focal's
+    # (hololens 00058, relief 0.18, 34.3 -> 59.3, its focal 3 % under the prior's). On the evaluation
+    # splits with 0.005 (docs/grounding.md) the real windows gain (hololens-4 57.9 -> 60.0, hololens-8
+    # 75.5 -> 77.1, hololens-16 74.0 -> 75.5)
     # and the synthetic shallow ones lose (object-4 72.5 -> 68.3, object-16 79.9 -> 78.8, object-8
     # 75.4 -> 74.6, indoor-4 78.3 -> 77.1): where free, the real windows' focal ends 2-3 % under
     # their stated one, while a synthetic prior's focal is already as good as shallow tracks can say
