@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import math
 import time
 from dataclasses import dataclass, field, replace
 
@@ -187,7 +188,7 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
     free, why = focal_is_free(prior.cameras, included, relief, config)
     sigma = shallow_focal_prior(prior.cameras, included, relief, config)
     if sigma > 0:
-        free, why = True, f"regularised (prior {sigma:g} of its value; {why.removeprefix('fixed (')}"
+        free, why = True, f"regularised (prior {sigma:g} of its value; depth relief {relief:.3g} < {config.deep_min_relief:g})"
     ba_config, acceptance = replace(config.ba, refine_focal=free, focal_prior=sigma), config.acceptance
     if relief >= config.deep_min_relief:  # a deep surface: BA is well posed, its trust region wider
         acceptance = replace(acceptance, max_rotation_change_deg=max(acceptance.max_rotation_change_deg,
@@ -249,12 +250,11 @@ def focal_is_free(cameras: Cameras, views: list[int], relief: float, config: SfM
 def shallow_focal_prior(cameras: Cameras, views: list[int], relief: float, config: SfMConfig) -> float:
     """The relative std of the prior BA puts on the focal where only the depth relief keeps it
     from being refined (``config.shallow_focal_prior``), else 0: where the focal is free, or fixed
-    because the caller gave it or the field of view is too narrow."""
-    if config.shallow_focal_prior <= 0 or not config.ba.refine_focal:
+    because the caller gave it or the field of view is too narrow (``focal_is_free`` decides those)."""
+    if config.shallow_focal_prior <= 0 or relief >= config.deep_min_relief:
         return 0.0
-    if not field_of_view_deg(cameras, views) >= config.focal_min_fov_deg or relief >= config.deep_min_relief:
-        return 0.0
-    return float(config.shallow_focal_prior)
+    free_but_for_the_relief, _ = focal_is_free(cameras, views, math.inf, config)
+    return float(config.shallow_focal_prior) if free_but_for_the_relief else 0.0
 
 
 def depth_relief(points: Tensor, view: Tensor, cameras: Cameras, views: list[int]) -> float:
