@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from ggpt.cli import main
-from ggpt.scale.bench import (MEM_KEYS, ROW_KEYS, SCORE_KEYS, TIME_KEYS, Sequence, cut_scene, empty_row,
+from ggpt.scale.bench import (CENTRE_KEYS, MEM_KEYS, ROW_KEYS, SCORE_KEYS, TIME_KEYS, Sequence, cut_scene, empty_row,
                               fit_exponent, longest_sequences, run_one, summarize)
 from ggpt.scale.plot import plot_scaling
 
@@ -74,6 +74,8 @@ def test_bench_scale_end_to_end(tiny_data, tmp_path, capsys):
         assert r["peak_mem_gb"] == max(r[f"peak_mem_{s}_gb"] for s in ("prior", "grounding", "refine", "outputs"))
         assert 0.05 < r["peak_mem_gb"] < 8
         assert isinstance(r["grounding_rounds"], int) and r["ba_decision"] in ("accepted", "rejected", "skipped", "failed")
+    assert all(runs[0][k] is None for k in CENTRE_KEYS)  # two cameras: no similarity of their centres to judge
+    assert all(isinstance(runs[1][k], float) and runs[1][k] >= 0 for k in CENTRE_KEYS)
     for r in runs[2:]:  # no prior.npz: the run fails, its numbers are n/a (None), never 0
         assert "no prior.npz" in r["error"]
         assert all(r[k] is None for k in TIME_KEYS + SCORE_KEYS + ("pairs", "peak_mem_grounding_gb"))

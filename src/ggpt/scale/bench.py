@@ -48,10 +48,14 @@ TIME_KEYS = ("time_prior_s", "time_matching_s", "time_sfm_s", "time_ba_s", "time
              "time_refine_s", "time_outputs_s", "time_total_s")
 MEM_KEYS = ("peak_mem_gb",) + tuple(f"peak_mem_{s}_gb" for s in STAGES)
 SCORE_KEYS = ("pose_auc5_prior", "pose_auc5_ba", "auc5_prior", "auc5_refined")
-ROW_KEYS = ("family", "views", "pairs", "all_pairs", *TIME_KEYS, *MEM_KEYS, *SCORE_KEYS, "grounding_rounds",
+# the largest camera-centre error after a similarity of the centres, in the ground truth's metres
+# (n/a under 3 views): pose AUC@5 reads angles only, and a walk's cameras can bend by centimetres
+# at the same pose AUC (dev and evaluation walks: docs/many-views.md)
+CENTRE_KEYS = ("centre_err_prior_m", "centre_err_ba_m")
+ROW_KEYS = ("family", "views", "pairs", "all_pairs", *TIME_KEYS, *MEM_KEYS, *SCORE_KEYS, *CENTRE_KEYS, "grounding_rounds",
             "ba_decision", "refine", "error")
 TABLE_COLUMNS = ["family", "views", "all_pairs", "pairs", "time_prior_s", "time_matching_s", "time_sfm_s",
-                 "time_refine_s", "time_outputs_s", "time_total_s", "peak_mem_gb", "pose_auc5_ba", "auc5_refined",
+                 "time_refine_s", "time_outputs_s", "time_total_s", "peak_mem_gb", "pose_auc5_ba", "centre_err_ba_m", "auc5_refined",
                  "ba_decision", "error"]
 FIT_FROM_VIEWS = 16  # the scaling exponent is fitted on runs with at least this many views
 
@@ -126,6 +130,7 @@ def _worker(spec_json: str) -> None:
     from ggpt.refine.api import refine
     from ggpt.scale.memory import StageMeter
     from ggpt.sfm import SfMConfig
+    from ggpt.sfm.bench import camera_errors
 
     meter = StageMeter()
     row: dict = {}
@@ -171,6 +176,9 @@ def _worker(spec_json: str) -> None:
     if scene.gt is not None:
         row["pose_auc5_prior"] = pose_auc(prior.cameras, scene.gt.cameras, (5,))["pose_auc5"]
         row["pose_auc5_ba"] = pose_auc(sfm.cameras, scene.gt.cameras, (5,))["pose_auc5"]
+        for key, cams in (("centre_err_prior_m", prior.cameras), ("centre_err_ba_m", sfm.cameras)):
+            centre = camera_errors(cams, scene.gt.cameras)["centre"]
+            row[key] = centre if math.isfinite(centre) else None
         if bool(scene.gt.valid.any()):
             row["auc5_prior"] = evaluate_points(prior.points, scene.gt)["auc5"]
             row["auc5_refined"] = evaluate_points(rec.points, scene.gt)["auc5"]
