@@ -71,3 +71,43 @@ def test_transform_extrinsics_moves_cameras_with_points():
     pix2, z2 = project(apply_sim3(sim, x), sim.transform_extrinsics(E), K)
     assert torch.allclose(pix, pix2, atol=1e-3)
     assert torch.allclose(z2, z * s, atol=1e-4)
+
+
+def test_restarts_keep_the_run_with_the_most_inliers(monkeypatch):
+    """The slow twin: one pycolmap call per seed, and the largest inlier count wins (the first on ties)."""
+    import pycolmap
+
+    s, R, t = random_sim()
+    x = torch.randn(400, 3)
+    y = s * x @ R.T + t
+    real = pycolmap.estimate_sim3d_robust
+    seeds, counts = [], {0: 10, 1: 30, 2: 30, 3: 5}
+
+    def fake(src, dst, opts):
+        seeds.append(opts.random_seed)
+        out = real(src, dst, opts)
+        return {**out, "num_inliers": counts[opts.random_seed], "seed": opts.random_seed}
+
+    monkeypatch.setattr(pycolmap, "estimate_sim3d_robust", fake)
+    sim = robust_sim3(x, y, restarts=4)
+    assert seeds == [0, 1, 2, 3] and sim.robust and abs(sim.scale - s) < 1e-4
+    picked = []
+    monkeypatch.setattr(pycolmap, "estimate_sim3d_robust",
+                        lambda a, b, o: picked.append(o.random_seed) or (None if o.random_seed != 2 else real(a, b, o)))
+    assert robust_sim3(x, y, restarts=4).robust and picked == [0, 1, 2, 3]  # runs that find nothing are skipped
+    import pytest
+
+    with pytest.raises(ValueError, match="restarts"):
+        robust_sim3(x, y, restarts=0)
+
+
+def test_restarts_find_the_similarity_when_three_quarters_are_outliers():
+    s, R, t = random_sim()
+    g = torch.Generator().manual_seed(5)
+    x = torch.randn(4000, 3, generator=g)
+    y = s * x @ R.T + t
+    y[1000:] += 0.05 + 0.5 * torch.rand(3000, 3, generator=g)  # 75 % off by 5-55 cm, biased one way
+    for seed in range(8):  # one run alone (restarts=1) found nothing with seeds 0, 6 and 7 (pycolmap 4.2)
+        sim = robust_sim3(x, y, seed=seed)
+        assert abs(sim.scale - s) < 1e-3 and torch.allclose(sim.t, t, atol=1e-2), seed
+        assert abs(sim.inlier_ratio - 0.25) < 0.01

@@ -98,3 +98,43 @@ def test_train_shards_partition(tmp_path):
     shards = [train_jobs(tmp_path, 10, k, 3) for k in range(3)]
     idx = sorted(i for s in shards for i, _ in s)
     assert idx == list(range(10))
+
+
+def test_a_sequence_scored_with_an_older_alignment_is_scored_again_from_its_files(tmp_path, monkeypatch):
+    import json
+
+    import torch
+
+    from ggpt.geometry.camera import depth_to_world
+    from ggpt.prior.simulated import PROFILES
+    from ggpt.synth import bench
+    from ggpt.synth.generate import Sequence
+    from ggpt.types import Cameras, GroundTruth, Prior, Scene, Views
+
+    n, h, w = 3, 24, 32
+    K = torch.tensor([[30.0, 0, 15.5], [0, 30.0, 11.5], [0, 0, 1]]).expand(n, 3, 3).clone()
+    E = torch.eye(4).repeat(n, 1, 1)
+    E[:, 0, 3] = -0.1 * torch.arange(n, dtype=torch.float32)
+    cams = Cameras(E, K, w, h)
+    depth = 1.0 + 0.1 * torch.rand(n, h, w)
+    gt = GroundTruth(depth, cams)
+    priors = {p: Prior(depth_to_world(depth * (1.0 + 0.02 * i), E, K), torch.ones(n, h, w), cams)
+              for i, p in enumerate(PROFILES)}
+    views = Views(torch.rand(n, h, w, 3), [f"{j:06d}" for j in range(n)], [(w, h)] * n)
+    seq = Sequence(Scene(views, gt, priors["vggt"]), priors, "indoor", 7)
+    monkeypatch.setattr(bench, "render_sequence", lambda *a, **k: seq)
+    job = bench.Job("indoor", n, 0, str(tmp_path / "indoor-3" / "0000"))
+    _, first = bench.run_job(job)
+    marker = tmp_path / "indoor-3" / "0000" / "done.json"
+    info = json.loads(marker.read_text())
+    assert info["scores_version"] == bench.SCORES_VERSION and set(first) == set(PROFILES)
+
+    def no_render(*a, **k):
+        raise AssertionError("a finished sequence is not rendered again")
+
+    monkeypatch.setattr(bench, "render_sequence", no_render)
+    assert bench.run_job(job)[1] == first  # up to date: the stored scores
+    stale = {**info, "scores": {p: {"auc5": -1.0} for p in PROFILES}, "scores_version": 1}
+    marker.write_text(json.dumps(stale))
+    _, again = bench.run_job(job)
+    assert again == first and json.loads(marker.read_text())["scores_version"] == bench.SCORES_VERSION

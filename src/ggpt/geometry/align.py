@@ -82,36 +82,64 @@ def umeyama(src: Tensor, dst: Tensor, weights: Tensor | None = None, with_scale:
     return Sim3(s, R.float(), t.float())
 
 
+RESTARTS = 8  # robust_sim3: independent LO-RANSAC runs, the one with the most inliers kept
+
+
 def robust_sim3(src: Tensor, dst: Tensor, max_error: float = 0.03, min_inlier_ratio: float = 0.8,
-                max_points: int = 200_000, seed: int = 0) -> Sim3:
+                max_points: int = 200_000, seed: int = 0, restarts: int = RESTARTS) -> Sim3:
     """Robust similarity dst ~ s R src + t by LO-RANSAC (pycolmap ``estimate_sim3d_robust``).
 
     The paper's evaluation options: inlier threshold ``max_error`` (3 cm, in dst units) and
-    ``min_inlier_ratio`` 0.8. Falls back to plain Umeyama with a warning when pycolmap finds no
-    model. At most ``max_points`` random correspondences are used, for speed.
+    ``min_inlier_ratio`` 0.8. pycolmap caps the number of RANSAC trials by that assumed ratio
+    (about 40 at 0.8), so where the true share of 3 cm inliers is far lower, as for a prior or a
+    refined walk-through (20-25 %), one run rarely draws a clean sample and its local optimisation
+    ends in one of several models: the random seed alone moved one 16-view dev walk's refined
+    AUC@5 over 19.4-22.8 and a bench prior's over 6.8-13.0 (hololens-8 00067). So the estimate is
+    ``restarts`` such runs with seeds ``seed``, ``seed + 1``, ... and the one with the most inliers
+    (RANSAC's own score) is kept: with 8, four disjoint groups of seeds gave that walk 22.4-22.9
+    and two priors within 0.2-0.3. Falls back to plain Umeyama with a warning when
+    pycolmap finds no model. At most ``max_points`` random correspondences are used, for speed
+    (about 0.5 s a run at 200,000).
     """
     import pycolmap
 
+    if restarts < 1:
+        raise ValueError(f"robust_sim3: restarts must be at least 1, got {restarts}")
     if src.shape[0] > max_points:
         g = torch.Generator().manual_seed(seed)
         idx = torch.randperm(src.shape[0], generator=g)[:max_points]
         src, dst = src[idx], dst[idx]
-    opts = pycolmap.RANSACOptions()
-    opts.max_error = max_error
-    opts.min_inlier_ratio = min_inlier_ratio
-    if hasattr(opts, "random_seed"):
-        opts.random_seed = seed
     s_np = src.double().cpu().numpy()
     d_np = dst.double().cpu().numpy()
-    result = pycolmap.estimate_sim3d_robust(s_np, d_np, opts)
-    sim = result.get("tgt_from_src") if isinstance(result, dict) else result
-    if sim is None:
+    best, best_inliers = None, -1
+    for run in range(restarts):
+        opts = pycolmap.RANSACOptions()
+        opts.max_error = max_error
+        opts.min_inlier_ratio = min_inlier_ratio
+        if hasattr(opts, "random_seed"):
+            opts.random_seed = seed + run
+        result = pycolmap.estimate_sim3d_robust(s_np, d_np, opts)
+        sim = result.get("tgt_from_src") if isinstance(result, dict) else result
+        if sim is None:
+            continue
+        inliers = _count_inliers(sim, result, s_np, d_np, max_error)
+        if inliers > best_inliers:
+            best, best_inliers = sim, inliers
+    if best is None:
         log.warning("robust Sim3 found no model (max error %.3g, min inlier ratio %.2f); falling back to Umeyama",
                     max_error, min_inlier_ratio)
         return umeyama(src, dst)
-    R = torch.from_numpy(np.asarray(sim.rotation.matrix())).float()
-    t = torch.from_numpy(np.asarray(sim.translation)).float()
-    out = Sim3(float(sim.scale), R, t, robust=True)
+    R = torch.from_numpy(np.asarray(best.rotation.matrix())).float()
+    t = torch.from_numpy(np.asarray(best.translation)).float()
+    out = Sim3(float(best.scale), R, t, robust=True)
     err = (apply_sim3(out, src.float()) - dst.float()).norm(dim=-1)
     out.inlier_ratio = float((err < max_error).float().mean())
     return out
+
+
+def _count_inliers(sim, result, src: np.ndarray, dst: np.ndarray, max_error: float) -> int:
+    """Inliers of one run: pycolmap's count where it reports one, else counted here."""
+    if isinstance(result, dict) and result.get("num_inliers") is not None:
+        return int(result["num_inliers"])
+    R, t = np.asarray(sim.rotation.matrix()), np.asarray(sim.translation)
+    return int((np.linalg.norm(float(sim.scale) * src @ R.T + t - dst, axis=1) < max_error).sum())

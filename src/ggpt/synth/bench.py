@@ -35,6 +35,10 @@ VIEW_COUNTS = (4, 8, 16)
 BENCH_FAMILIES = ("indoor", "outdoor", "object")
 EXTRA_FAMILIES = ("ring", "realistic")  # evaluation splits of their own, without hololens windows
 METRICS = ("auc5", "auc10", "pose_auc5")
+# how the priors' scores were measured; a finished sequence scored otherwise is scored again from its written
+# prior files (nothing re-rendered or re-simulated). 2: the point alignment keeps the best of several LO-RANSAC
+# runs (``ggpt.geometry.align.RESTARTS``; 1 was a single run, whose seed moved a prior's AUC@5 by up to 6 points)
+SCORES_VERSION = 2
 STREAMS = ("bench", "dev")  # seed streams: the evaluation splits, and a disjoint one to tune on
 LONG = "long"  # the walk-through split (its own seed stream)
 LONG_DEV = "long-dev"  # walk-throughs from another seed stream, to tune pair selection on
@@ -139,7 +143,9 @@ def run_job(job: Job) -> tuple[Job, dict]:
     if marker.exists():
         info = json.loads(marker.read_text())
         if info.get("profiles_version") == version and "scores" in info:
-            return job, info["scores"]
+            if info.get("scores_version", 1) == SCORES_VERSION:
+                return job, info["scores"]
+            return job, _score_written(root, info)
         if job.family != "hololens":
             return job, _rescore(root, info, version)
     if job.family == "hololens":
@@ -159,8 +165,21 @@ def run_job(job: Job) -> tuple[Job, dict]:
         seq = render_sequence(job.family, job.num_views, seed, world=job.world)
         meta = {} if job.world == job.family else {"world": job.world}
     scores = _score(seq.scene.gt, seq.priors)
-    write_sequence(seq, root, meta={**meta, "scores": scores, "profiles_version": version})
+    write_sequence(seq, root, meta={**meta, "scores": scores, "profiles_version": version,
+                                    "scores_version": SCORES_VERSION})
     return job, scores
+
+
+def _score_written(root: Path, info: dict) -> dict:
+    """Score the prior files a finished sequence holds again (``SCORES_VERSION`` changed) and record it."""
+    from ggpt.io.scene import read_prior_for, read_scene
+
+    scene = read_scene(root, target_width=None, with_prior=False)  # as written, as it was scored
+    priors = {name: read_prior_for(scene, root / prior_filename(name)) for name in PROFILES
+              if (root / prior_filename(name)).exists()}
+    scores = _score(scene.gt, priors)
+    (root / DONE).write_text(json.dumps({**info, "scores": scores, "scores_version": SCORES_VERSION}))
+    return scores
 
 
 def job_seed(job: Job) -> int:
@@ -177,7 +196,8 @@ def _rescore(root: Path, info: dict, version: int) -> dict:
     for name, prior in priors.items():
         write_prior(prior, root / prior_filename(name), compress=False)
     scores = _score(scene.gt, priors)
-    (root / DONE).write_text(json.dumps({**info, "scores": scores, "profiles_version": version}))
+    (root / DONE).write_text(json.dumps({**info, "scores": scores, "profiles_version": version,
+                                         "scores_version": SCORES_VERSION}))
     return scores
 
 
