@@ -109,7 +109,7 @@ def run_long_job(job: Job) -> list[tuple[Job, dict]]:
     version = profiles_version()
     done = [json.loads((r / DONE).read_text()) if (r / DONE).exists() else {} for r in roots.values()]
     if all(d.get("profiles_version") == version and "scores" in d for d in done):
-        return [(replace(job, num_views=n, out=str(r), prefixes=()), d["scores"])
+        return [(replace(job, num_views=n, out=str(r), prefixes=()), current_scores(r, d))
                 for (n, r), d in zip(roots.items(), done)]
     seed = job_seed(job)
     long = render_long(job.family, job.num_views, seed)
@@ -143,9 +143,7 @@ def run_job(job: Job) -> tuple[Job, dict]:
     if marker.exists():
         info = json.loads(marker.read_text())
         if info.get("profiles_version") == version and "scores" in info:
-            if info.get("scores_version", 1) == SCORES_VERSION:
-                return job, info["scores"]
-            return job, _score_written(root, info)
+            return job, current_scores(root, info)
         if job.family != "hololens":
             return job, _rescore(root, info, version)
     if job.family == "hololens":
@@ -168,6 +166,11 @@ def run_job(job: Job) -> tuple[Job, dict]:
     write_sequence(seq, root, meta={**meta, "scores": scores, "profiles_version": version,
                                     "scores_version": SCORES_VERSION})
     return job, scores
+
+
+def current_scores(root: Path, info: dict) -> dict:
+    """A finished sequence's stored scores, scored again from its prior files if ``SCORES_VERSION`` changed."""
+    return info["scores"] if info.get("scores_version", 1) == SCORES_VERSION else _score_written(root, info)
 
 
 def _score_written(root: Path, info: dict) -> dict:
