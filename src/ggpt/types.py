@@ -161,12 +161,15 @@ class Prior:
         points: (N, H, W, 3) point maps in one (arbitrary similarity) world frame.
         conf: (N, H, W) confidence, larger is more confident (any positive scale).
         cameras: the predicted cameras at the same H, W.
+        registered: (N,) bool, False for a view the backend could not place (its camera and points
+            are placeholders and must not be used); None when every view is placed.
     """
 
     points: Tensor
     conf: Tensor
     cameras: Cameras
     source: str = field(default="", repr=False, compare=False)
+    registered: Tensor | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         self.points = _check(self.points, "points", (None, None, None, 3), source=self.source)
@@ -178,12 +181,22 @@ class Prior:
         if (self.cameras.width, self.cameras.height) != (w, h):
             raise ValidationError(f"prior{' ' + self.source if self.source else ''}: point maps are {w}x{h} but "
                                   f"cameras refer to {self.cameras.width}x{self.cameras.height}")
+        if self.registered is not None:
+            self.registered = torch.as_tensor(self.registered, dtype=torch.bool).reshape(-1)
+            if len(self.registered) != n:
+                raise ValidationError(f"prior{' ' + self.source if self.source else ''}: {n} point maps but "
+                                      f"{len(self.registered)} registered flags")
 
     def __len__(self) -> int:
         return self.points.shape[0]
 
+    def unregistered(self) -> list[int]:
+        """Indices of the views the backend could not place."""
+        return [] if self.registered is None else [int(i) for i in torch.nonzero(~self.registered).ravel()]
+
     def subset(self, idx: list[int]) -> "Prior":
-        return Prior(self.points[idx], self.conf[idx], self.cameras.subset(idx))
+        reg = None if self.registered is None else self.registered[idx]
+        return Prior(self.points[idx], self.conf[idx], self.cameras.subset(idx), source=self.source, registered=reg)
 
 
 @dataclass
