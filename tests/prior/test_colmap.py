@@ -163,7 +163,7 @@ def sample_prior(sample):
 
 def test_colmap_registers_the_sample_and_gets_rotations(sample, sample_prior):
     prior, report = sample_prior
-    assert report.registered == sample.views.names and not report.borrowed_pose and not report.placed_by_pnp
+    assert report.registered == sample.views.names and not report.unplaced and not report.placed_by_pnp
     assert prior.source.startswith("colmap: 4/4 views registered")
     _check_against_gt(prior, sample.gt, max_rot_deg=2.0)
     # the prior's sparse depths are where COLMAP put them: conf peaks at each view's samples
@@ -208,8 +208,9 @@ def test_colmap_places_a_left_out_view_by_pnp(sample, sample_prior, tmp_path):
     for i, name in enumerate(names):
         write_image(tmp_path / "images" / name, sample.views.images[i])
     db_path = tmp_path / "database.db"
-    colmap._extract(db_path, tmp_path / "images", sample.views.gray(), None, cfg)
-    colmap._match(db_path, cfg)
+    views = sample.views.subset(list(range(4)))
+    colmap._extract(db_path, tmp_path / "images", views, None, cfg)
+    colmap._match(db_path, tmp_path, views, cfg)
     rec = colmap._map(db_path, tmp_path / "images", tmp_path, 4, None, cfg)
     image = next(im for im in rec.images.values() if im.name == names[2])
     before = colmap.cam_from_world(image)
@@ -227,17 +228,16 @@ def test_colmap_places_a_left_out_view_by_pnp(sample, sample_prior, tmp_path):
     assert len(samples[2][0]) == placed[2]
 
 
-def test_colmap_borrows_a_pose_for_a_view_without_matches(sample, caplog):
+def test_colmap_marks_a_view_without_matches_as_not_placed(sample, caplog):
     noise = torch.rand(1, *sample.views.images.shape[1:], generator=torch.Generator().manual_seed(0))
     views = Views(torch.cat([sample.views.images[:3], noise]), sample.views.names[:3] + ["noise"],
                   sample.views.original_sizes[:3] + [sample.views.original_sizes[0]])
     with caplog.at_level(logging.WARNING, logger="ggpt.prior.colmap"):
         prior, report = colmap.reconstruct(Scene(views))
-    assert list(report.borrowed_pose) == ["noise"] and report.registered == sample.views.names[:3]
-    assert "noise" in caplog.text and "pose borrowed: noise <-" in prior.source
+    assert report.unplaced == ["noise"] and report.registered == sample.views.names[:3]
+    assert "could not place view(s) noise" in caplog.text and "not placed: noise" in prior.source
+    assert prior.registered.tolist() == [True, True, True, False] and prior.unregistered() == [3]
     assert torch.all(prior.conf[3] == colmap.FALLBACK_CONF) and bool((prior.conf[:3] >= 1).all())
-    j = report.registered.index(report.borrowed_pose["noise"])
-    assert torch.equal(prior.cameras.extrinsics[3], prior.cameras.extrinsics[j])
 
 
 def test_colmap_fails_clearly_when_nothing_registers():

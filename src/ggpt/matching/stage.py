@@ -76,6 +76,7 @@ class MatchConfig:
     support_px: float = 1.5
     support_views: int = 6  # third views tried per pair (the most overlapping ones)
     sparse_init: bool = False  # correct the prior's starting warps by sparse matches (ggpt.matching.sparse)
+    sparse_matcher: str = "sift"  # which sparse matches: "sift" or a learned one (ggpt.matching.learned)
     sparse: SparseConfig = field(default_factory=SparseConfig)
     dis: FlowMatcherConfig = field(default_factory=FlowMatcherConfig)
     farneback: FlowMatcherConfig = field(default_factory=farneback_config)
@@ -292,7 +293,9 @@ class InitialWarps:
     def __init__(self, views: Views, prior: Prior, config: MatchConfig,
                  ncc: tuple[int, float] | None = None) -> None:
         self.views, self.prior, self.config, self.ncc = views, prior, config, ncc
-        self.features = extract_features(views.gray(), config.sparse) if config.sparse_init else None
+        learned = config.sparse_init and config.sparse_matcher != "sift"
+        self.features = extract_features(views.gray(), config.sparse) if config.sparse_init and not learned else None
+        self.learned = config.sparse_matcher if learned else None
         self._pairs: dict[tuple[int, int], tuple] = {}
         self.corrections: dict[tuple[int, int], PairCorrection] = {}
 
@@ -301,7 +304,7 @@ class InitialWarps:
         by the NCC search when enabled (the shift on the same gray images a flow would search it on)."""
         init, _ = prior_warps(self.prior, i, [k])
         start = init[0]
-        if self.features is not None:
+        if self.features is not None or self.learned:
             cams = self.prior.cameras
             pa, pb = self._matches(i, k)
             c = correct_warp(self.prior.points[i], cams.extrinsics[k], cams.intrinsics[k], start, pa, pb,
@@ -316,7 +319,14 @@ class InitialWarps:
 
     def _matches(self, i: int, k: int):
         key = (min(i, k), max(i, k))
-        if key not in self._pairs:
+        if key not in self._pairs and self.learned:
+            from ggpt.matching.learned import verified_matches
+
+            found = verified_matches(self.views.images, [key], self.learned, self.config.device,
+                                     self.config.sparse.ransac_px)
+            empty = np.zeros((0, 2), np.float32)
+            self._pairs[key] = found.get(key, (empty, empty))
+        elif key not in self._pairs:
             self._pairs[key] = consistent_matches(self.features[key[0]], self.features[key[1]], self.config.sparse)
         pa, pb = self._pairs[key]
         return (pa, pb) if i == key[0] else (pb, pa)

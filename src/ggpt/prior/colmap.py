@@ -11,8 +11,8 @@
    among equals the one more verified matches agree with (``epipolar_support``): either mapper
    can place every view wrongly at a low reprojection error.
 3. Views COLMAP left out are placed by PnP (RANSAC + refinement, fixed intrinsics) on their
-   verified matches to the model's 3D points; a view with too few such matches gets the pose of
-   the registered view it shares most matches with and a constant depth (lowest confidence).
+   verified matches to the model's 3D points; a view with too few such matches is not placed:
+   ``Prior.registered`` is False there (its camera is a placeholder), and the run leaves it out.
    Either way it is logged and recorded in ``ColmapReport`` and ``Prior.source``.
 4. Each view's dense point map comes from the sparse depths it observes, interpolated by the
    edge-aware, plane-exact ``ggpt.prior._densify.densify_depth``; confidence falls with the
@@ -52,6 +52,8 @@ class ColmapConfig:
 
     mapper: str = "auto"  # "global" (GLOMAP), "incremental", or "auto": both, the better model kept (see _map)
     epipolar_px: float = 2.0  # Sampson distance under which a verified match supports a model
+    features: str = "sift"  # "sift" (COLMAP's exhaustive matching) or a learned matcher (ggpt.matching.learned)
+    prior_focal: float | None = None  # a focal (px, working size) to start from and refine, e.g. from EXIF
     max_features: int = 8192  # SIFT keypoints per view (COLMAP's default)
     sift_contrast: float = 0.01  # OpenCV contrastThreshold (0.02 / 3 layers = COLMAP's peak threshold 0.0067)
     num_threads: int = 1  # pycolmap threads: 1 gives the same model every run (more: faster, not repeatable)
@@ -73,7 +75,7 @@ class ColmapReport:
     Attributes:
         registered: names of the views COLMAP registered.
         placed_by_pnp: names of left-out views posed by PnP on their matches (their inlier count).
-        borrowed_pose: left-out view -> the registered view whose pose (and depth) it took.
+        unplaced: views neither COLMAP nor PnP could place (``Prior.registered`` is False there).
         samples: number of sparse depth samples per view (name -> count).
         num_points3d: 3D points of the kept model.
         fixed_intrinsics: whether the given intrinsics were held fixed.
@@ -82,7 +84,7 @@ class ColmapReport:
 
     registered: list[str]
     placed_by_pnp: dict[str, int]
-    borrowed_pose: dict[str, str]
+    unplaced: list[str]
     samples: dict[str, int]
     num_points3d: int
     fixed_intrinsics: bool
@@ -93,8 +95,8 @@ class ColmapReport:
         out = f"colmap: {len(self.registered)}/{num_views} views registered, {self.num_points3d} points"
         if self.placed_by_pnp:
             out += "; placed by PnP: " + ", ".join(f"{k} ({v} inliers)" for k, v in self.placed_by_pnp.items())
-        if self.borrowed_pose:
-            out += "; pose borrowed: " + ", ".join(f"{k} <- {v}" for k, v in self.borrowed_pose.items())
+        if self.unplaced:
+            out += "; not placed: " + ", ".join(self.unplaced)
         return out
 
 
@@ -141,9 +143,9 @@ def reconstruct(scene: Scene, *, intrinsics=None, config: ColmapConfig | None = 
         for i in range(n):
             write_image(image_dir / names[i], views.images[i])
         db_path = tmp / "database.db"
-        _extract(db_path, image_dir, views.gray(), K_given, cfg)
+        _extract(db_path, image_dir, views, K_given, cfg)
         lap("features")
-        _match(db_path, cfg)
+        _match(db_path, tmp, views, cfg)
         lap("matching")
         rec = _map(db_path, image_dir, tmp, n, K_given, cfg)
         lap("mapping")
@@ -164,13 +166,14 @@ def reconstruct(scene: Scene, *, intrinsics=None, config: ColmapConfig | None = 
     report = ColmapReport(
         registered=[views.names[i] for i in range(n) if names[i] in registered],
         placed_by_pnp={views.names[i]: v for i, v in placed.items()},
-        borrowed_pose={views.names[i]: views.names[j] for i, j in borrowed.items()},
+        unplaced=[views.names[i] for i in sorted(borrowed)],
         samples={views.names[i]: len(samples[i][1]) for i in range(n)},
         num_points3d=rec.num_points3D(), fixed_intrinsics=K_given is not None)
-    for name in list(report.placed_by_pnp) + list(report.borrowed_pose):
-        log.warning("prior colmap: view %s was not registered by COLMAP (%s)", name,
-                    f"placed by PnP, {report.placed_by_pnp[name]} inliers" if name in report.placed_by_pnp
-                    else f"pose borrowed from {report.borrowed_pose[name]}, no depth of its own")
+    for name in report.placed_by_pnp:
+        log.warning("prior colmap: view %s was not registered by COLMAP; placed by PnP (%d inliers)", name,
+                    report.placed_by_pnp[name])
+    if report.unplaced:
+        log.warning("prior colmap: SfM could not place view(s) %s; they are left out", ", ".join(report.unplaced))
     prior = _dense_prior(ext, K, samples, borrowed, views, cfg, report.summary(n))
     lap("densify")
     report.timings = timings
@@ -222,7 +225,7 @@ def _colmap_params(K: np.ndarray) -> list[float]:
     return [float(K[0, 0]), float(K[1, 1]), float(K[0, 2]) + COLMAP_PIXEL_SHIFT, float(K[1, 2]) + COLMAP_PIXEL_SHIFT]
 
 
-def _extract(db_path: Path, image_dir: Path, gray: torch.Tensor, K: np.ndarray | None, cfg: ColmapConfig) -> None:
+def _extract(db_path: Path, image_dir: Path, views, K: np.ndarray | None, cfg: ColmapConfig) -> None:
     """Images and cameras into a new database (pycolmap), SIFT features from ``ggpt.matching.sparse``.
 
     OpenCV's SIFT at ``contrastThreshold`` 0.02 matches COLMAP's default peak threshold (0.02 / 3
@@ -240,14 +243,24 @@ def _extract(db_path: Path, image_dir: Path, gray: torch.Tensor, K: np.ndarray |
     shared = K is None or np.allclose(K, K[0])
     if K is None:
         reader.camera_model = "SIMPLE_PINHOLE"
+        if cfg.prior_focal:  # COLMAP marks given parameters as a prior focal, still refined
+            w, h = views.width, views.height
+            reader.camera_params = f"{cfg.prior_focal:.10g},{w / 2:.10g},{h / 2:.10g}"
     else:
         reader.camera_model = "PINHOLE"
         reader.camera_params = ",".join(f"{p:.10g}" for p in _colmap_params(K[0]))
     pycolmap.Database.open(db_path).close()  # import_images wants an existing database
     mode = pycolmap.CameraMode.SINGLE if shared else pycolmap.CameraMode.PER_IMAGE
     pycolmap.import_images(db_path, image_dir, camera_mode=mode, options=reader)
-    features = extract_features(gray, SparseConfig(max_features=cfg.max_features,
-                                                   contrast_threshold=cfg.sift_contrast))
+    learned = cfg.features != "sift"
+    if learned:
+        from ggpt.matching.learned import cached_features, shared_matcher
+
+        matcher = shared_matcher(cfg.features)
+        features = [cached_features(matcher, views.images[i]) for i in range(len(views))]
+    else:
+        features = extract_features(views.gray(), SparseConfig(max_features=cfg.max_features,
+                                                               contrast_threshold=cfg.sift_contrast))
     db = pycolmap.Database.open(db_path)
     try:
         for image in db.read_all_images():
@@ -257,10 +270,11 @@ def _extract(db_path: Path, image_dir: Path, gray: torch.Tensor, K: np.ndarray |
                 cam.params = _colmap_params(K[i])
                 cam.has_prior_focal_length = True
                 db.update_camera(cam)
-            kp = features[i].keypoints.astype(np.float32) + np.float32(COLMAP_PIXEL_SHIFT)
+            kp = np.asarray(features[i].keypoints, np.float32) + np.float32(COLMAP_PIXEL_SHIFT)
             db.write_keypoints(image.image_id, kp)
-            db.write_descriptors(image.image_id, pycolmap.FeatureDescriptors(
-                pycolmap.FeatureExtractorType.SIFT, root_sift_bytes(features[i].descriptors)))
+            if not learned:
+                db.write_descriptors(image.image_id, pycolmap.FeatureDescriptors(
+                    pycolmap.FeatureExtractorType.SIFT, root_sift_bytes(features[i].descriptors)))
     finally:
         db.close()
 
@@ -273,12 +287,43 @@ def root_sift_bytes(descriptors: np.ndarray) -> np.ndarray:
     return np.clip(np.round(d * 512), 0, 255).astype(np.uint8)
 
 
-def _match(db_path: Path, cfg: ColmapConfig) -> None:
+def _match(db_path: Path, tmp: Path, views, cfg: ColmapConfig) -> None:
     import pycolmap
 
+    if cfg.features != "sift":
+        _match_learned(db_path, tmp, views, cfg)
+        return
     matching = pycolmap.FeatureMatchingOptions()
     matching.num_threads = cfg.num_threads
     pycolmap.match_exhaustive(db_path, matching_options=matching, device=pycolmap.Device.cpu)
+
+
+def _match_learned(db_path: Path, tmp: Path, views, cfg: ColmapConfig) -> None:
+    """Every pair's learned matches into the database, then COLMAP's geometric verification (as hloc does)."""
+    import pycolmap
+
+    from ggpt.matching.learned import cached_features, shared_matcher
+
+    matcher = shared_matcher(cfg.features)
+    size = (views.width, views.height)
+    db = pycolmap.Database.open(db_path)
+    try:
+        ids = {int(Path(im.name).stem): (im.image_id, im.name) for im in db.read_all_images()}
+        lines = []
+        for a in range(len(views)):
+            for b in range(a + 1, len(views)):
+                fa, fb = cached_features(matcher, views.images[a]), cached_features(matcher, views.images[b])
+                idx, _ = matcher.match(fa, fb, size, size)
+                if len(idx):
+                    db.write_matches(ids[a][0], ids[b][0], idx.astype(np.uint32))
+                    lines.append(f"{ids[a][1]} {ids[b][1]}")
+    finally:
+        db.close()
+    pairs = tmp / "pairs.txt"
+    pairs.write_text("\n".join(lines) + "\n")
+    options = pycolmap.TwoViewGeometryOptions()
+    options.ransac.random_seed = cfg.seed
+    pycolmap.verify_matches(db_path, pairs, options)
 
 
 def _map(db_path: Path, image_dir: Path, tmp: Path, n: int, K: np.ndarray | None, cfg: ColmapConfig):
@@ -512,4 +557,5 @@ def _dense_prior(ext: np.ndarray, K: np.ndarray, samples, borrowed: dict[int, in
     Kt = torch.from_numpy(K)
     points = depth_to_world(torch.from_numpy(depth).double(), E, Kt).float()
     cams = Cameras(E.float(), Kt.float(), w, h, source="prior colmap")
-    return Prior(points, torch.from_numpy(conf), cams, source=source)
+    registered = torch.tensor([i not in borrowed for i in range(n)]) if borrowed else None
+    return Prior(points, torch.from_numpy(conf), cams, source=source, registered=registered)

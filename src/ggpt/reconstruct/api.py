@@ -277,6 +277,22 @@ def check_prior_source(backend: str, path: Path | None, inputs: Inputs) -> Path 
     return path
 
 
+def exif_focal(inputs: Inputs) -> float | None:
+    """The median EXIF focal of the photos at the working size, or None (then COLMAP guesses it); said in the log."""
+    from ggpt.io.exif import exif_focal_px
+
+    v = inputs.views
+    focals = [exif_focal_px(p) for p in inputs.files]
+    found = [f * v.width / size[0] for f, size in zip(focals, v.original_sizes) if f]
+    if len(found) < len(focals) or not found:
+        log.warning("no EXIF focal length in %d of %d photos; COLMAP guesses the focal (give --intrinsics to fix it)",
+                    len(focals) - len(found), len(focals))
+        return None
+    f = float(np.median(found))
+    log.info("focal from EXIF: %.1f px at width %d (a prior that SfM refines)", f, v.width)
+    return f
+
+
 def run_prior(backend: str, path: Path | None, inputs: Inputs, config: ReconstructConfig) -> Prior:
     """Run the backend, check its output against the views and put the known cameras on it."""
     from ggpt.prior import get_backend
@@ -286,6 +302,8 @@ def run_prior(backend: str, path: Path | None, inputs: Inputs, config: Reconstru
     options = dict(config.prior_options)
     if backend == "file":
         options["path"] = path
+    if backend == "colmap" and inputs.intrinsics is None and "prior_focal" not in options:
+        options["prior_focal"] = exif_focal(inputs)
     try:
         prior = predict(scene, device=config.device, intrinsics=inputs.intrinsics, **options)
     except ImportError as exc:

@@ -76,6 +76,7 @@ class AcceptanceConfig:
     veto_by_sparse: bool = True
     veto_ratio: float = 1.25
     veto_slack_px: float = 0.25
+    evidence_matcher: str = "sift"  # the independent sparse matches: "sift" or a learned matcher
     min_gain: float = 0.1  # the median held-out error must fall by at least this fraction
     view_ratio: float = 2.0  # ... and no view's median error may grow beyond ratio x prior + slack
     view_slack_px: float = 0.5
@@ -146,17 +147,26 @@ class SparseEvidence:
     pairs: dict[tuple[int, int], tuple[Tensor, Tensor]]
 
 
-def sparse_evidence(gray: Tensor, views: list[int], pairs: list[tuple[int, int]] | None = None) -> SparseEvidence:
-    """SIFT matches (mutual ratio test, fundamental-matrix MAGSAC) of pairs of ``views``.
+def sparse_evidence(images: Tensor, views: list[int], pairs: list[tuple[int, int]] | None = None,
+                    matcher: str = "sift", device: str = "cpu") -> SparseEvidence:
+    """Sparse matches under a fundamental-matrix check (MAGSAC++) of pairs of ``views``.
 
     Args:
-        gray: (N, H, W) gray images in [0, 1].
+        images: (N, H, W, 3) RGB in [0, 1].
         pairs: the pairs (a, b), a < b, to match (default: every pair of ``views``).
+        matcher: "sift" (mutual ratio test) or a learned matcher of ``ggpt.matching.learned``.
     """
     from ggpt.matching.sparse import consistent_matches, extract_features
 
     if pairs is None:
         pairs = [(a, b) for i, a in enumerate(views) for b in views[i + 1:]]
+    if matcher != "sift":
+        from ggpt.matching.learned import verified_matches
+
+        found = verified_matches(images, pairs, matcher, device)
+        return SparseEvidence({k: (torch.from_numpy(pa).double(), torch.from_numpy(pb).double())
+                               for k, (pa, pb) in found.items()})
+    gray = images @ torch.tensor([0.299, 0.587, 0.114], dtype=images.dtype)  # as Views.gray
     used = sorted({v for pair in pairs for v in pair})
     feats = dict(zip(used, extract_features(gray[used]))) if used else {}
     out = {}

@@ -15,6 +15,7 @@ from ggpt.sfm.acceptance import AcceptanceConfig, accept_ba, sparse_evidence
 from ggpt.sfm.anchors import AnchorConfig, held_out_pixels, saliency, select_anchors
 from ggpt.sfm.bundle_adjustment import BAConfig, bundle_adjust, field_of_view_deg, weak_views
 from ggpt.sfm.guidance import guidance_maps
+from ggpt.sfm.learned_tracks import evidence_from_tracks, join_tracks, merge_tracks, sample_points, split_held_out
 from ggpt.sfm.masks import MaskConfig, match_masks
 from ggpt.sfm.tracks import Tracks, chain_tracks, tracks_from_anchors, view_tracks
 from ggpt.sfm.triangulation import DLTConfig, filter_points, triangulate_dlt
@@ -75,6 +76,8 @@ class SfMConfig:
     # view the pair selection gave few partners may still have sparse matches to others (dev
     # object-16 scene 1: the view BA turned away had them only outside its selected pairs)
     evidence_all_pairs_up_to: int = 32
+    learned_anchors: str | None = None  # learned matcher whose multi-view tracks join BA's anchors (None: off)
+    learned_heldout_every: int = 5  # every k-th learned track is held out: the acceptance test's evidence
 
 
 def excluded_views(matches: Matches, m_dlt: Tensor, min_matches: int = 1) -> list[int]:
@@ -170,13 +173,22 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
     tracks = _tracks(matches, m_ba, anchor_view, anchor_pixel, config)
     held_view, held_pixel = held_out_pixels(eligible, anchor_view, anchor_pixel, config.heldout_per_view)
     heldout = _tracks(matches, m_ba, held_view, held_pixel, config)
+    learned = _learned_tracks(views, matches, included, config)
+    learned_evidence, report = None, {}
+    if learned is not None:
+        in_ba, out_ba = split_held_out(learned, config.learned_heldout_every)
+        report.update(ba_learned_tracks=len(in_ba), ba_learned_obs_per_track=float(in_ba.num_views.float().mean())
+                      if len(in_ba) else float("nan"))
+        n_dense = len(tracks)
+        tracks, heldout = merge_tracks(tracks, in_ba), merge_tracks(heldout, out_ba)
+        learned_evidence = evidence_from_tracks(out_ba, included)
     t_tracks = time.perf_counter() - t0
     weak = weak_views(tracks, included, views.width, views.height, config.min_view_observations,
                       config.min_view_cells)
     in_ba = [i for i in included if i not in weak]
     vis = tracks.visible[:, included]
     used = vis.sum(1) >= 2
-    report = {"ba_tracks": int(used.sum()),
+    report = {**report, "ba_tracks": int(used.sum()),
               "ba_obs_per_track": float(vis[used].sum(1).float().mean()) if bool(used.any()) else float("nan"),
               "ba_weak_views": weak, "time_anchors_s": t_tracks}
     if len(in_ba) < 2:
@@ -184,6 +196,8 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
                                "ba_reason": f"only {len(in_ba)} view(s) constrained well enough to adjust"}
     init = prior.points[anchor_view, anchor_pixel[:, 1], anchor_pixel[:, 0]]
     relief = depth_relief(init, anchor_view, prior.cameras, included)
+    if learned is not None:
+        init = torch.cat([init, sample_points(prior.points, tracks.subset(torch.arange(n_dense, len(tracks))))])
     report["ba_depth_relief"] = relief
     free, why = focal_is_free(prior.cameras, included, relief, config)
     sigma = shallow_focal_prior(prior.cameras, included, relief, config)
@@ -201,8 +215,10 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
         return prior.cameras, {**report, "ba_decision": "failed", "ba_reason": ba.message}
     @functools.cache  # once for every acceptance test of this stage, retries included
     def evidence():
+        if learned_evidence is not None and config.acceptance.evidence_matcher == config.learned_anchors:
+            return learned_evidence  # held out of BA, so independent of it
         pairs = None if len(included) <= config.evidence_all_pairs_up_to else _unordered(matches, included)
-        return sparse_evidence(views.gray(), included, pairs)
+        return sparse_evidence(views.images, included, pairs, config.acceptance.evidence_matcher)
 
     accepted, reason, numbers = accept_ba(heldout, prior.cameras, ba.cameras, included, acceptance,
                                           evidence=evidence, origin=origin, held=weak)
@@ -228,6 +244,19 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
         return prior.cameras, {**report, "ba_decision": "rejected", "ba_reason": reason}
     log.info("BA accepted: %s", reason)
     return ba.cameras, {**report, "ba_decision": "accepted", "ba_reason": reason}
+
+
+def _learned_tracks(views: Views, matches: Matches, included: list[int], config: SfMConfig) -> Tracks | None:
+    """Tracks of the learned matcher ``config.learned_anchors`` over the included views (None: off)."""
+    if not config.learned_anchors:
+        return None
+    from ggpt.matching.learned import verified_matches
+
+    pairs = None if len(included) <= config.evidence_all_pairs_up_to else _unordered(matches, included)
+    if pairs is None:
+        pairs = [(a, b) for i, a in enumerate(included) for b in included[i + 1:]]
+    found = verified_matches(views.images, pairs, config.learned_anchors)
+    return join_tracks(found, len(views))
 
 
 def focal_is_free(cameras: Cameras, views: list[int], relief: float, config: SfMConfig) -> tuple[bool, str]:
