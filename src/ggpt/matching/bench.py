@@ -111,13 +111,77 @@ def bench_scene(scene, config=None, thresholds: MatchThresholds | None = None) -
     return {"views": len(scene.views), **scores, "time_matching_s": elapsed, "cpu_matching_s": cpu}
 
 
+def sparse_scores(scene, name: str, thresholds: MatchThresholds | None = None, ransac_px: float = 1.5) -> dict:
+    """One learned (or SIFT) sparse matcher on every unordered pair of a scene, against ground truth.
+
+    ``correct_per_pair``: verified matches within ``correct_px`` of the GT correspondence (a match at a
+    pixel not co-visible counts as wrong), averaged over the pairs; ``precision_2px``: their share of the
+    verified matches at pixels with GT depth; ``coverage``: share of the 16 x 16 px cells of co-visible
+    area (both directions) that hold a correct match; ``obs_per_track``: views per joined track
+    (``ggpt.sfm.learned_tracks``); times per image (extraction) and per pair (matching + verification).
+    """
+    from ggpt.matching.learned import SparseMatcher, SparseMatcherConfig, fundamental_inliers
+    from ggpt.sfm.learned_tracks import join_tracks
+    from ggpt.synth.correspondence import gt_correspondences
+
+    t = thresholds or MatchThresholds()
+    gt, images = scene.gt, scene.views.images
+    n, h, w = gt.depths.shape
+    m = SparseMatcher(SparseMatcherConfig(name=name))
+    t0 = time.perf_counter()
+    feats = [m.extract(images[i]) for i in range(n)]
+    t_extract = (time.perf_counter() - t0) / n
+    found, correct, scored, covered, cells, t_pair = {}, [], 0, 0, 0, 0.0
+    cell = 16
+    for i in range(n):
+        for k in range(i + 1, n):
+            t1 = time.perf_counter()
+            idx, _ = m.match(feats[i], feats[k], (w, h), (w, h))
+            pa, pb = fundamental_inliers(feats[i].keypoints[idx[:, 0]].numpy(), feats[k].keypoints[idx[:, 1]].numpy(),
+                                         ransac_px)
+            t_pair += time.perf_counter() - t1
+            found[(i, k)] = (pa, pb)
+            ok_pair = 0
+            for a, b, xa, xb in ((i, k, pa, pb), (k, i, pb, pa)):
+                warp_gt, covisible = gt_correspondences(gt.depths[a], gt.depths[b], gt.cameras.subset([a]),
+                                                        gt.cameras.subset([b]), rel_tol=t.occlusion_rel)
+                u = torch.from_numpy(xa).round().long()
+                u[:, 0].clamp_(0, w - 1)
+                u[:, 1].clamp_(0, h - 1)
+                err = (warp_gt[u[:, 1], u[:, 0]] - torch.from_numpy(xb)).norm(dim=1)
+                vis = covisible[u[:, 1], u[:, 0]]
+                good = vis & (err < t.correct_px)
+                if a == i:
+                    ok_pair = int(good.sum())
+                    scored += int(gt.valid[a][u[:, 1], u[:, 0]].sum())
+                grid = torch.zeros((h + cell - 1) // cell, (w + cell - 1) // cell, dtype=torch.bool)
+                grid[u[good, 1] // cell, u[good, 0] // cell] = True
+                area = torch.nn.functional.max_pool2d(covisible[None, None].float(), cell, cell, ceil_mode=True)[0, 0] > 0
+                covered += int((grid & area).sum())
+                cells += int(area.sum())
+            correct.append(ok_pair)
+    tracks = join_tracks(found, n)
+    pairs = max(len(correct), 1)
+    return {"views": n, "correct_per_pair": sum(correct) / pairs,
+            "precision_2px": 100.0 * sum(correct) / max(scored, 1), "coverage": 100.0 * covered / max(cells, 1),
+            "obs_per_track": float(tracks.num_views.float().mean()) if len(tracks) else float("nan"),
+            "time_per_image_s": t_extract, "time_per_pair_s": t_pair / pairs}
+
+
+SPARSE_COLUMNS = [("views", "views", "{:d}"), ("correct_per_pair", "correct / pair", "{:.0f}"),
+                  ("precision_2px", "precision@2px %", "{:.1f}"), ("coverage", "coverage %", "{:.1f}"),
+                  ("obs_per_track", "obs / track", "{:.2f}"), ("time_per_image_s", "s / image", "{:.2f}"),
+                  ("time_per_pair_s", "s / pair", "{:.2f}")]
+
+
 COLUMNS = [("views", "views", "{:d}"), ("match_precision_2px", "precision@2px %", "{:.1f}"),
            ("match_coverage", "coverage %", "{:.1f}"), ("median_error_px", "median err px", "{:.2f}"),
            ("time_matching_s", "time s", "{:.1f}"), ("cpu_matching_s", "CPU s", "{:.1f}")]
 
 
-def markdown_table(rows: dict[str, dict[str, float]]) -> str:
+def markdown_table(rows: dict[str, dict[str, float]], columns=None) -> str:
     """One line per scene plus the mean, in the order of ``COLUMNS``."""
+    COLUMNS = columns or globals()["COLUMNS"]
     head = "| scene | " + " | ".join(c[1] for c in COLUMNS) + " |"
     lines = [head, "|" + " --- |" * (len(COLUMNS) + 1)]
     for name, r in rows.items():
@@ -133,6 +197,8 @@ def run_bench(args) -> int:
     from ggpt.io.scene import read_scene
     from ggpt.matching.stage import MatchConfig
 
+    if args.sparse:
+        return run_sparse_bench(args)
     config = MatchConfig(matcher=args.matcher, second=args.second, device=args.device)
     rows = {}
     for path in list_scene_dirs(args.data):
@@ -146,6 +212,24 @@ def run_bench(args) -> int:
     return 0
 
 
+def run_sparse_bench(args) -> int:
+    """One table per sparse matcher, a row per scene (``sparse_scores``)."""
+    from ggpt.io.scene import read_scene
+
+    out = {}
+    for name in args.sparse:
+        rows = {}
+        for path in list_scene_dirs(args.data):
+            rows[path.name] = sparse_scores(read_scene(path, target_width=args.width), name)
+            log.info("sparse %s %s: %s", name, path.name, rows[path.name])
+        print(f"\n{name}\n" + markdown_table(rows, SPARSE_COLUMNS))
+        out[name] = rows
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps({"bench": "sparse matching", "scenes": out}, indent=2))
+    return 0
+
+
 def register_bench(sub) -> None:
     """``ggpt bench matching --data DIR [--json FILE]``."""
     p = sub.add_parser("matching", help="dense-matching precision@2px, coverage and time on scenes with ground truth")
@@ -156,4 +240,6 @@ def register_bench(sub) -> None:
     p.add_argument("--second", default=None, help="a second matcher to ensemble with (cycle-error selection)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--width", type=int, default=518, help="working width the scenes are read at")
+    p.add_argument("--sparse", nargs="+", default=None, metavar="NAME",
+                   help="score these sparse matchers instead (aliked, disk, xfeat, sift; ggpt.matching.learned)")
     p.set_defaults(func=run_bench)

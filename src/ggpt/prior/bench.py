@@ -46,15 +46,30 @@ def bench_scene(scene_dir: Path, backend: str = "colmap", **options) -> dict:
     return row
 
 
+def _option(text: str) -> tuple[str, object]:
+    key, sep, value = text.partition("=")
+    if not sep:
+        raise SystemExit(f"--option {text!r}: expected KEY=VALUE")
+    for cast in (int, float):
+        try:
+            return key, cast(value)
+        except ValueError:
+            pass
+    return key, value
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m ggpt.prior.bench", description=__doc__.splitlines()[0])
     p.add_argument("scenes", type=Path, nargs="+", help="scene folders with ground truth")
     p.add_argument("--backend", default="colmap")
     p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                   help="a backend option, e.g. features=aliked (numbers are parsed as numbers)")
     args = p.parse_args(argv)
+    options = dict(_option(o) for o in args.option)
     rows = []
     for s in args.scenes:
-        rows.append(bench_scene(s, args.backend))
+        rows.append(bench_scene(s, args.backend, **options))
         print(rows[-1], flush=True)
     print(markdown_table(rows))
     if args.json:

@@ -52,6 +52,9 @@ class ColmapConfig:
 
     mapper: str = "auto"  # "global" (GLOMAP), "incremental", or "auto": both, the better model kept (see _map)
     epipolar_px: float = 2.0  # Sampson distance under which a verified match supports a model
+    drop_contradictions: bool = True  # map again without verified pairs the model contradicts
+    contradiction_min_matches: int = 30  # ... pairs with at least this many verified matches
+    contradiction_share: float = 0.5  # ... of which fewer than this share agree with the model
     features: str = "sift"  # "sift" (COLMAP's exhaustive matching) or a learned matcher (ggpt.matching.learned)
     prior_focal: float | None = None  # a focal (px, working size) to start from and refine, e.g. from EXIF
     max_features: int = 8192  # SIFT keypoints per view (COLMAP's default)
@@ -76,6 +79,7 @@ class ColmapReport:
         registered: names of the views COLMAP registered.
         placed_by_pnp: names of left-out views posed by PnP on their matches (their inlier count).
         unplaced: views neither COLMAP nor PnP could place (``Prior.registered`` is False there).
+        dropped_pairs: verified pairs the first model contradicted, dropped before mapping again.
         samples: number of sparse depth samples per view (name -> count).
         num_points3d: 3D points of the kept model.
         fixed_intrinsics: whether the given intrinsics were held fixed.
@@ -89,6 +93,7 @@ class ColmapReport:
     num_points3d: int
     fixed_intrinsics: bool
     timings: dict[str, float] = field(default_factory=dict)
+    dropped_pairs: list[tuple[str, str]] = field(default_factory=list)
 
     def summary(self, num_views: int) -> str:
         """One line, used as ``Prior.source``."""
@@ -97,6 +102,8 @@ class ColmapReport:
             out += "; placed by PnP: " + ", ".join(f"{k} ({v} inliers)" for k, v in self.placed_by_pnp.items())
         if self.unplaced:
             out += "; not placed: " + ", ".join(self.unplaced)
+        if self.dropped_pairs:
+            out += "; contradicting pairs dropped: " + ", ".join(f"{a}-{b}" for a, b in self.dropped_pairs)
         return out
 
 
@@ -148,6 +155,7 @@ def reconstruct(scene: Scene, *, intrinsics=None, config: ColmapConfig | None = 
         _match(db_path, tmp, views, cfg)
         lap("matching")
         rec = _map(db_path, image_dir, tmp, n, K_given, cfg)
+        rec, dropped = _drop_contradictions(rec, db_path, image_dir, tmp, n, K_given, cfg)
         lap("mapping")
         registered = {} if rec is None else {rec.images[i].name: rec.images[i] for i in rec.reg_image_ids()}
         if len(registered) < 2:
@@ -167,6 +175,7 @@ def reconstruct(scene: Scene, *, intrinsics=None, config: ColmapConfig | None = 
         registered=[views.names[i] for i in range(n) if names[i] in registered],
         placed_by_pnp={views.names[i]: v for i, v in placed.items()},
         unplaced=[views.names[i] for i in sorted(borrowed)],
+        dropped_pairs=[(views.names[int(Path(a).stem)], views.names[int(Path(b).stem)]) for a, b in dropped],
         samples={views.names[i]: len(samples[i][1]) for i in range(n)},
         num_points3d=rec.num_points3D(), fixed_intrinsics=K_given is not None)
     for name in report.placed_by_pnp:
@@ -357,14 +366,60 @@ def _map(db_path: Path, image_dir: Path, tmp: Path, n: int, K: np.ndarray | None
         db.close()
 
 
+def _drop_contradictions(rec, db_path: Path, image_dir: Path, tmp: Path, n: int, K, cfg: ColmapConfig):
+    """Map again without the verified pairs that contradict the model (a fold on a symmetric object).
+
+    The new model is kept when it registers at least as many views and no pair contradicts it;
+    otherwise the first one. Returns (model, the dropped pairs as image-name pairs).
+    """
+    import pycolmap
+
+    if rec is None or not cfg.drop_contradictions:
+        return rec, []
+    db = pycolmap.Database.open(db_path)
+    try:
+        bad = contradicting_pairs(rec, db, cfg.epipolar_px, cfg.contradiction_min_matches, cfg.contradiction_share)
+        if not bad:
+            return rec, []
+        names = [(rec.images[a].name, rec.images[b].name) for a, b in bad]
+        for a, b in bad:
+            db.delete_inlier_matches(a, b)
+    finally:
+        db.close()
+    log.info("prior colmap: %d verified pair(s) contradict the model (%s); mapping again without them", len(bad),
+             ", ".join(f"{a}-{b}" for a, b in names))
+    again = _map(db_path, image_dir, tmp / "again", n, K, cfg)
+    if again is None or again.num_reg_images() < rec.num_reg_images():
+        return rec, names
+    db = pycolmap.Database.open(db_path)
+    try:
+        clean = not contradicting_pairs(again, db, cfg.epipolar_px, cfg.contradiction_min_matches,
+                                        cfg.contradiction_share)
+    finally:
+        db.close()
+    return (again if clean else rec), names
+
+
 def epipolar_support(rec, db, max_px: float) -> int:
     """Verified matches (all registered pairs) whose Sampson error under the model's cameras is below ``max_px``.
 
     Args:
         rec: a pycolmap Reconstruction; db: the pycolmap Database it was made from.
     """
+    return sum(agree for agree, _ in pair_support(rec, db, max_px).values())
+
+
+def contradicting_pairs(rec, db, max_px: float, min_matches: int, min_share: float) -> list[tuple[int, int]]:
+    """Registered pairs (image ids) with at least ``min_matches`` verified matches of which fewer than
+    ``min_share`` agree with the model: their own geometry says the model folded them."""
+    return [k for k, (agree, total) in pair_support(rec, db, max_px).items()
+            if total >= min_matches and agree < min_share * total]
+
+
+def pair_support(rec, db, max_px: float) -> dict[tuple[int, int], tuple[int, int]]:
+    """{(image id a, image id b): (verified matches within ``max_px`` Sampson under the model, all verified)}."""
     images = [rec.images[i] for i in rec.reg_image_ids()]
-    total = 0
+    out = {}
     for a in range(len(images)):
         for b in range(a + 1, len(images)):
             ia, ib = images[a], images[b]
@@ -377,8 +432,8 @@ def epipolar_support(rec, db, max_px: float) -> int:
             xb = db.read_keypoints(ib.image_id)[pairs[:, 1], :2].astype(np.float64)
             F = fundamental(cam_from_world(ia), cam_from_world(ib), rec.cameras[ia.camera_id].calibration_matrix(),
                             rec.cameras[ib.camera_id].calibration_matrix())
-            total += int((sampson_error(F, xa, xb) < max_px ** 2).sum())
-    return total
+            out[(ia.image_id, ib.image_id)] = (int((sampson_error(F, xa, xb) < max_px ** 2).sum()), len(pairs))
+    return out
 
 
 def fundamental(Ea: np.ndarray, Eb: np.ndarray, Ka: np.ndarray, Kb: np.ndarray) -> np.ndarray:
