@@ -37,6 +37,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="known world-to-camera poses (N, 4, 4) or (N, 3, 4) (.npy/.txt/.json); BA is skipped")
     p.add_argument("--max-views", type=int, default=None, help="use at most this many views, evenly spaced")
     p.add_argument("--frames", type=int, default=8, help="frames sampled evenly from a video input (default 8)")
+    p.add_argument("--matcher", default=None, choices=["aliked", "disk", "xfeat", "sift"],
+                   help="sparse matcher of the colmap prior and of BA's anchors and acceptance test (default: "
+                        "ggpt.matching.learned.DEFAULT_MATCHER)")
     p.add_argument("--device", default="cpu", help="device of the prior backend and learned matchers (cpu, cuda)")
     p.add_argument("--width", type=int, default=518, help="working width (default 518, the paper's)")
     p.add_argument("--resume", action="store_true", help="reuse the finished stages in DIR/cache")
@@ -52,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     config = ReconstructConfig(prior=args.prior, prior_file=args.prior_file, refine=args.refine,
                                checkpoint=args.checkpoint, baseline_precision=args.baseline_precision,
                                intrinsics=args.intrinsics, poses=args.poses,
-                               max_views=args.max_views, frames=args.frames, device=args.device, width=args.width,
+                               max_views=args.max_views, frames=args.frames, device=args.device, width=args.width, matcher=args.matcher,
                                resume=args.resume, report=not args.no_report, progress=not args.quiet)
     result = reconstruct(args.input, args.out, config)
     sfm, rec = result.sfm, result.reconstruction

@@ -219,7 +219,7 @@ def run_sparse_bench(args) -> int:
     out = {}
     for name in args.sparse:
         rows = {}
-        for path in list_scene_dirs(args.data):
+        for path in list_scene_dirs(args.data, limit=args.scenes):
             rows[path.name] = sparse_scores(read_scene(path, target_width=args.width), name)
             log.info("sparse %s %s: %s", name, path.name, rows[path.name])
         print(f"\n{name}\n" + markdown_table(rows, SPARSE_COLUMNS))
@@ -242,4 +242,5 @@ def register_bench(sub) -> None:
     p.add_argument("--width", type=int, default=518, help="working width the scenes are read at")
     p.add_argument("--sparse", nargs="+", default=None, metavar="NAME",
                    help="score these sparse matchers instead (aliked, disk, xfeat, sift; ggpt.matching.learned)")
+    p.add_argument("--scenes", type=int, default=None, help="at most this many scenes of --data (default all)")
     p.set_defaults(func=run_bench)

@@ -72,6 +72,7 @@ class ReconstructConfig:
     resume: bool = False
     match: MatchConfig = field(default_factory=MatchConfig)
     grounding: GroundingConfig = field(default_factory=GroundingConfig)
+    matcher: str | None = None  # sparse matcher of the colmap prior and the SfM stage (None: the default)
     colmap_max_points: int = 50000
     report: bool = True
     progress: bool = True
@@ -150,7 +151,7 @@ def reconstruct(input: str | Path, out: str | Path, config: ReconstructConfig | 
     bar.update()
 
     bar.set_description("grounding")
-    sfm_config = sfm_config_for(inputs)
+    sfm_config = sfm_config_for(inputs, sparse_matcher(config))
     match = config.match if config.match.device != "cpu" else replace(config.match, device=config.device)
     key = C.stage_key(key, match=match, sfm=sfm_config, grounding=config.grounding)
     hit = cache.load("grounding", key)
@@ -304,6 +305,8 @@ def run_prior(backend: str, path: Path | None, inputs: Inputs, config: Reconstru
         options["path"] = path
     if backend == "colmap" and inputs.intrinsics is None and "prior_focal" not in options:
         options["prior_focal"] = exif_focal(inputs)
+    if backend == "colmap" and "features" not in options:
+        options["features"] = sparse_matcher(config)
     try:
         prior = predict(scene, device=config.device, intrinsics=inputs.intrinsics, **options)
     except ImportError as exc:
@@ -318,9 +321,19 @@ def run_prior(backend: str, path: Path | None, inputs: Inputs, config: Reconstru
     return prior
 
 
-def sfm_config_for(inputs: Inputs):
+def sparse_matcher(config: ReconstructConfig) -> str:
+    """The sparse matcher of the run: ``--matcher`` or the default (``ggpt.matching.learned``)."""
+    from ggpt.matching.learned import DEFAULT_MATCHER, SPARSE_MATCHERS
+
+    name = config.matcher or DEFAULT_MATCHER
+    if name not in SPARSE_MATCHERS:
+        raise ValidationError(f"--matcher {name}: unknown; expected one of {', '.join(SPARSE_MATCHERS)}")
+    return name
+
+
+def sfm_config_for(inputs: Inputs, matcher: str = "sift"):
     """The SfM options the inputs call for: known K keeps the focal fixed, known poses skip BA,
-    mixed image sizes give one PINHOLE camera per view."""
+    mixed image sizes give one PINHOLE camera per view; a learned ``matcher`` anchors BA and judges it."""
     from ggpt.sfm import SfMConfig
     from ggpt.sfm.bundle_adjustment import BAConfig
 
@@ -329,7 +342,13 @@ def sfm_config_for(inputs: Inputs):
         ba = replace(ba, camera_model="PINHOLE", shared_camera=False)
     if inputs.intrinsics is not None:
         ba = replace(ba, refine_focal=False)
-    return SfMConfig(ba=ba, run_ba=inputs.poses is None)
+    cfg = SfMConfig(ba=ba, run_ba=inputs.poses is None)
+    return cfg if matcher == "sift" else with_learned_matcher(cfg, matcher)
+
+
+def with_learned_matcher(cfg, matcher: str):
+    """SfM options whose BA anchors and acceptance evidence come from the learned ``matcher``."""
+    return replace(cfg, learned_anchors=matcher, acceptance=replace(cfg.acceptance, evidence_matcher=matcher))
 
 
 def evaluate(inputs: Inputs, prior: Prior, rec: Reconstruction) -> dict | None:
