@@ -197,7 +197,7 @@ def write_outputs(result: PipelineResult, views: Views, out: str | Path) -> dict
     """Write the dense cloud and depth maps, plus the SfM outputs of ``ggpt sfm`` (X_s PLY, COLMAP
     model in ``sparse/``, guidance, summary), into ``out``."""
     from ggpt.geometry.camera import transform_points
-    from ggpt.sfm.cli import write_sfm
+    from ggpt.io.sfm import write_sfm
 
     out = Path(out)
     rec = result.reconstruction

@@ -40,7 +40,7 @@ def write_window(root, seed: int, scale: float = 1.0) -> None:
     from ggpt.io.prior import write_prior
     from ggpt.io.scene import write_scene
     from ggpt.refine.synthetic_sfm import SyntheticSfMConfig, synthetic_sfm
-    from ggpt.synth.train_windows import save_sfm
+    from ggpt.train.windows import save_sfm
 
     gt = bumpy_gt(seed=seed)
     prior = noisy_prior(gt, seed, scale)

@@ -178,7 +178,7 @@ def test_dev_evaluation_runs_bench_code_and_an_untrained_network_scores_its_inpu
     import shutil
 
     from ggpt.model.ggpt_net import GGPTNet
-    from ggpt.synth.train_windows import cached_xs_path
+    from ggpt.train.windows import cached_xs_path
     from ggpt.train.loop import DevEvaluator, dev_score
 
     scene = train_data / "000000"

@@ -32,6 +32,7 @@ from PIL import Image
 from ggpt.geometry.camera import scale_intrinsics, transform_points
 from ggpt.io.ply import write_ply
 from ggpt.io.prior import write_prior
+from ggpt.io.sfm import colmap_subset
 from ggpt.reconstruct.atomic import atomic_dir, atomic_path, copy_file, write_text
 from ggpt.reconstruct.cache import jsonable
 from ggpt.types import Cameras, Prior
@@ -72,13 +73,6 @@ def _ply(path: Path, points, colors, conf) -> Path:
 def track_lengths(sfm) -> torch.Tensor:
     """(M,) observations per X_s point (the sparse cloud's "confidence" property)."""
     return torch.bincount(sfm.obs_point, minlength=len(sfm.points))
-
-
-def colmap_subset(m: int, limit: int) -> torch.Tensor:
-    """Sorted indices of at most ``limit`` of ``m`` points (all when m <= limit), seeded."""
-    if m <= limit:
-        return torch.arange(m)
-    return torch.randperm(m, generator=torch.Generator().manual_seed(0))[:limit].sort().values
 
 
 def write_sparse(folder: Path, sfm, names: list[str], sizes: list[tuple[int, int]], max_points: int) -> Path:

@@ -207,9 +207,9 @@ def time_ggpt(scene: Scene, sfm: SfMResult, checkpoint: str | None, model: str =
 
 
 def cached_scene_sfm(scene: Scene, source: str, profile: str, cache: str | None) -> tuple[SfMResult, str, float]:
-    """``scene_sfm`` through the X_s cache (``synth.train_windows``): SfM results are read from / written to
+    """``scene_sfm`` through the X_s cache (``train.windows``): SfM results are read from / written to
     ``cache`` (synthetic ones are never cached). Returns X_s, its source and the seconds it took (0 when read)."""
-    from ggpt.synth.train_windows import cached_xs_path, load_sfm, save_sfm
+    from ggpt.train.windows import cached_xs_path, load_sfm, save_sfm
 
     path = cached_xs_path(scene.root, profile, cache) if cache and source != "synthetic" else None
     if path is not None and path.is_file():

@@ -108,7 +108,7 @@ def run_train(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from ggpt.synth.bench import make_train_sequence, train_jobs
-    from ggpt.synth.train_windows import cache_scene_xs, make_window, window_spec, write_plan
+    from ggpt.train.windows import cache_scene_xs, make_window, window_spec, write_plan
 
     try:
         k, m = (int(x) for x in args.shard.split("/"))

@@ -1,7 +1,7 @@
 """Training data: pre-processed windows (aligned once, cached beside each window) and chunk sampling.
 
 A data folder (``ggpt synth train --xs``) holds window folders ``NNNNNN/`` with a scene, the priors
-of every profile and ``xs_<profile>.pt`` (real-SfM X_s, ``ggpt.synth.train_windows``). Each
+of every profile and ``xs_<profile>.pt`` (real-SfM X_s, ``ggpt.train.windows``). Each
 (window, profile) with an X_s becomes one ``PreparedScene`` (``refine.ggpt_refiner``): the prior
 aligned to X_s, the classical baseline's output, the ground truth in X_s's frame, the links, on the
 grid of every third pixel, and at most ``MAX_GUIDE`` X_s points; it is written once to
@@ -80,7 +80,7 @@ def prepare_window(root: str | Path, profile: str, xs_path: str | Path | None = 
     """
     from ggpt.io.scene import read_scene
     from ggpt.synth.generate import prior_filename
-    from ggpt.synth.train_windows import load_sfm, xs_filename
+    from ggpt.train.windows import load_sfm, xs_filename
 
     root = Path(root)
     xs_path = Path(xs_path) if xs_path is not None else root / xs_filename(profile)

@@ -62,7 +62,7 @@ class TrainConfig:
     device: str = "cpu"
     eval_every: int = 100  # steps between dev evaluations (0: never)
     eval_data: list[str] = field(default_factory=list)  # dev scene folders
-    eval_xs_cache: str = ""  # where their cached X_s live (``synth.train_windows.cache_scene_xs``)
+    eval_xs_cache: str = ""  # where their cached X_s live (``train.windows.cache_scene_xs``)
     ckpt_minutes: float = 5.0  # wall minutes between checkpoints
     ckpt_every: int = 0  # also every this many steps (0: only by time)
     # a ``save_checkpoint`` folder (e.g. the shipped weights) the network starts from, with a fresh
@@ -374,14 +374,14 @@ def dev_score(dev: dict) -> float | None:
 class DevEvaluator:
     """Dev-split AUC@5/10 of the network through ``ggpt bench refine``'s code (``refine.bench``).
 
-    The scenes' X_s come from the cache (``synth.train_windows.cache_scene_xs``); the prior and
+    The scenes' X_s come from the cache (``train.windows.cache_scene_xs``); the prior and
     baseline columns are computed once.
     """
 
     def __init__(self, cfg: TrainConfig) -> None:
         from ggpt.io.scene import read_scene
         from ggpt.refine.bench import reference_rows
-        from ggpt.synth.train_windows import cached_xs_path, load_sfm
+        from ggpt.train.windows import cached_xs_path, load_sfm
 
         self.cfg = cfg
         self.cases = []
