@@ -122,3 +122,53 @@ def test_evaluate_sparse_of_similarity_transformed_truth():
     assert order_ok.all()  # the lower view index comes first
     m = evaluate_sparse(pts, sel_v, sel_px, gt, thresholds=(0.01,))
     assert m["accuracy_1cm"] == pytest.approx(80.0)
+
+
+def noisy_prediction(n: int = 4, seed: int = 0):
+    """Ground truth of a ring and a prediction with per-view point noise and pose errors (view 3 the worst)."""
+    g = torch.Generator().manual_seed(seed)
+    E = ring(n)
+    gt = GroundTruth(torch.rand(n, 80, 100, generator=g) + 2, cams(E))
+    noise = torch.tensor([0.002, 0.01, 0.02, 0.2])[:n, None, None, None]
+    pts = gt.points() + noise * torch.randn(n, 80, 100, 3, generator=g)
+    P = E.clone()
+    for i in range(1, n):
+        P[i, :3, :3] = axis_angle_to_matrix(torch.tensor([0.0, 0.0, math.radians(1.5 * i)])) @ E[i, :3, :3]
+    return gt, pts, cams(P)
+
+
+def test_a_missing_view_is_a_miss_by_hand():
+    from ggpt.eval.metrics import expand_views
+
+    E = ring(3)
+    gt = GroundTruth(torch.rand(3, 80, 100) + 2, cams(E))
+    points, cameras, present = expand_views(gt.points()[[0, 1]], cams(E[[0, 1]]), [0, 1], 3)
+    assert present.tolist() == [True, True, False] and torch.isnan(points[2]).all()
+    m = evaluate_points(points, gt, cameras, present=present)
+    # two thirds of the pixels exact, one third failed; one of three pairs exact
+    assert m["auc5"] == pytest.approx(200 / 3, abs=1e-3) and m["depth_inlier_1.01"] == pytest.approx(200 / 3)
+    assert m["depth_rel"] == pytest.approx(100 / 3, abs=1e-3)  # a missing depth is 0: relative error 1
+    assert m["pose_auc5"] == pytest.approx(100 / 3)
+
+
+@pytest.mark.parametrize("dropped", [0, 1, 2, 3])
+def test_leaving_any_view_out_never_raises_a_score(dropped):
+    from ggpt.eval.metrics import expand_views
+
+    gt, pts, pred = noisy_prediction()
+    whole = evaluate_points(pts, gt, pred)
+    keep = [i for i in range(4) if i != dropped]
+    points, cameras, present = expand_views(pts[keep], pred.subset(keep), keep, 4)
+    part = evaluate_points(points, gt, cameras, present=present)
+    for key in ("auc5", "auc10", "depth_inlier_1.01", "depth_inlier_1.03", "pose_auc1", "pose_auc5", "pose_auc10"):
+        assert part[key] <= whole[key] + 1e-9, key
+    assert part["depth_rel"] >= whole["depth_rel"]
+    assert part["pose_auc10"] < whole["pose_auc10"]  # and it costs: its pairs fail
+
+
+def test_cameras_only_ground_truth_scores_poses_and_no_points():
+    E = ring(3)
+    gt = GroundTruth(torch.zeros(3, 80, 100), cams(E))  # no depth: every pixel invalid
+    m = evaluate_points(torch.rand(3, 80, 100, 3), gt, cams(E.clone()))
+    assert m["pose_auc5"] == pytest.approx(100)
+    assert all(m[k] is None for k in ("auc5", "auc10", "depth_rel", "depth_inlier_1.03", "median_error_cm"))

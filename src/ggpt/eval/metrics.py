@@ -5,6 +5,9 @@
 - Camera AUC@1/5/10 deg: over all view pairs, error = max(rotation angle, translation-direction
   angle) of the relative pose; recall at integer thresholds 1..tau deg, averaged (the
   histogram-cumsum form of the VGGT / MapAnything evaluation code).
+- A ground-truth view the prediction lacks (``present`` False) is a miss: its pixels and the pose
+  pairs it is in count as failures, its depth as 0, so leaving a view out never raises a score.
+- Without ground-truth depth (cameras only) the point and depth metrics are None.
 - SfM accuracy / completeness at a threshold: nearest neighbours both ways (cKDTree).
 """
 
@@ -44,6 +47,9 @@ def point_errors(pred: Tensor, gt: Tensor, valid: Tensor) -> Tensor:
     return (pred[valid] - gt[valid]).norm(dim=-1)
 
 
+DEPTH_KEYS = ("depth_rel", "depth_inlier_1.01", "depth_inlier_1.03")
+
+
 def depth_metrics(pred_depth: Tensor, gt_depth: Tensor, valid: Tensor) -> dict[str, float]:
     """Rel (percent) and inlier ratios at 1.01 / 1.03 (percent) over valid pixels with positive prediction."""
     d, g = pred_depth[valid].double(), gt_depth[valid].double()
@@ -78,10 +84,18 @@ def relative_pose_errors(pred_ext: Tensor, gt_ext: Tensor, ambiguous_direction: 
     return r_err, t_err
 
 
-def pose_auc(pred: Cameras, gt: Cameras, taus: tuple[int, ...] = (1, 5, 10)) -> dict[str, float]:
-    """Camera AUC@tau (percent) for every tau, keys ``pose_auc{tau}``."""
+def pose_auc(pred: Cameras, gt: Cameras, taus: tuple[int, ...] = (1, 5, 10),
+             present: Tensor | None = None) -> dict[str, float]:
+    """Camera AUC@tau (percent) for every tau, keys ``pose_auc{tau}``.
+
+    ``present``: (N,) bool, the views the prediction has; a pair with a missing view is a failure.
+    """
     r, t = relative_pose_errors(pred.extrinsics, gt.extrinsics)
     err = torch.maximum(r, t)
+    if present is not None:
+        n = len(present)
+        i, j = torch.triu_indices(n, n, offset=1)
+        err = torch.where(present[i] & present[j], err, torch.full_like(err, float("inf")))
     return {f"pose_auc{tau}": auc(err, tau) for tau in taus}
 
 
@@ -112,9 +126,11 @@ class AlignedPrediction:
 
 
 def align_to_gt(points: Tensor, gt: GroundTruth, extrinsics: Tensor | None = None, robust: bool = True,
-                max_error: float = 0.03, min_inlier_ratio: float = 0.8) -> AlignedPrediction:
-    """Similarity-align predicted point maps (N, H, W, 3) to ground truth on valid pixels."""
-    valid = gt.valid
+                max_error: float = 0.03, min_inlier_ratio: float = 0.8,
+                present: Tensor | None = None) -> AlignedPrediction:
+    """Similarity-align predicted point maps (N, H, W, 3) to ground truth on valid pixels (of the
+    ``present`` (N,) views only, when given)."""
+    valid = gt.valid if present is None else gt.valid & present[:, None, None]
     gt_pts = gt.points()
     if robust:
         sim = robust_sim3(points[valid], gt_pts[valid], max_error=max_error, min_inlier_ratio=min_inlier_ratio)
@@ -128,28 +144,51 @@ def align_to_gt(points: Tensor, gt: GroundTruth, extrinsics: Tensor | None = Non
 
 
 def evaluate_points(points: Tensor, gt: GroundTruth, cameras: Cameras | None = None,
-                    taus: tuple[int, ...] = (5, 10)) -> dict[str, float | None]:
+                    taus: tuple[int, ...] = (5, 10), present: Tensor | None = None) -> dict[str, float | None]:
     """All metrics of a dense prediction against ground truth (percent; None where undefined).
 
     Points are aligned by robust Sim3. Depth is the z of each aligned pixel point in its own
     (aligned) predicted camera; without cameras the ground-truth cameras are used. Pose AUC needs
-    predicted cameras.
+    predicted cameras; point and depth metrics need ground-truth depth.
+
+    Args:
+        points: (N, H, W, 3) at the ground truth's views (a missing view's maps are ignored).
+        present: (N,) bool, the views the prediction has (None: all); see the module docstring.
     """
-    al = align_to_gt(points, gt, cameras.extrinsics if cameras is not None else None)
-    valid = gt.valid
-    err = point_errors(al.points, gt.points(), valid)
-    out: dict[str, float | None] = {f"auc{tau}": auc(err, tau, unit=0.01) for tau in taus}
     n, h, w, _ = points.shape
-    ext = al.extrinsics if al.extrinsics is not None else gt.cameras.extrinsics
-    depth = transform_points(ext, al.points.reshape(n, -1, 3))[..., 2].reshape(n, h, w)
-    out.update(depth_metrics(depth, gt.depths, valid))
+    present = torch.ones(n, dtype=torch.bool) if present is None else present.bool()
+    out: dict[str, float | None] = dict.fromkeys([f"auc{tau}" for tau in taus] + list(DEPTH_KEYS))
+    out |= {"pose_auc1": None, "pose_auc5": None, "pose_auc10": None, "sim3_inlier_ratio": None,
+            "median_error_cm": None}
+    valid = gt.valid
+    if bool((valid & present[:, None, None]).any()):
+        al = align_to_gt(points, gt, cameras.extrinsics if cameras is not None else None, present=present)
+        here = present[:, None, None].expand(n, h, w)
+        err = (al.points - gt.points()).norm(dim=-1)
+        err = torch.where(here, err, torch.full_like(err, float("inf")))[valid]
+        out.update({f"auc{tau}": auc(err, tau, unit=0.01) for tau in taus})
+        ext = al.extrinsics if al.extrinsics is not None else gt.cameras.extrinsics
+        depth = transform_points(ext, al.points.reshape(n, -1, 3))[..., 2].reshape(n, h, w)
+        out.update(depth_metrics(torch.where(here, depth, torch.zeros_like(depth)), gt.depths, valid))
+        out["sim3_inlier_ratio"] = al.sim.inlier_ratio * 100
+        out["median_error_cm"] = float(err.median() * 100) if err.numel() else None
     if cameras is not None:
-        out.update(pose_auc(cameras, gt.cameras))
-    else:
-        out.update({"pose_auc1": None, "pose_auc5": None, "pose_auc10": None})
-    out["sim3_inlier_ratio"] = al.sim.inlier_ratio * 100
-    out["median_error_cm"] = float(err.median() * 100) if err.numel() else None
+        out.update(pose_auc(cameras, gt.cameras, present=present))
     return out
+
+
+def expand_views(points: Tensor, cameras: Cameras | None, idx: list[int], n: int) -> tuple[Tensor, Cameras | None, Tensor]:
+    """A prediction of views ``idx`` of ``n`` at all ``n`` (missing views: NaN points, identity
+    camera), with its (n,) ``present`` mask for ``evaluate_points``."""
+    present = torch.zeros(n, dtype=torch.bool)
+    present[idx] = True
+    full = torch.full((n, *points.shape[1:]), float("nan"), dtype=points.dtype)
+    full[idx] = points
+    if cameras is None:
+        return full, None, present
+    ext, K = torch.eye(4).repeat(n, 1, 1), cameras.intrinsics[:1].repeat(n, 1, 1)
+    ext[idx], K[idx] = cameras.extrinsics, cameras.intrinsics
+    return full, Cameras(ext, K, cameras.width, cameras.height), present
 
 
 def evaluate_prior(prior, gt: GroundTruth, taus: tuple[int, ...] = (5, 10)) -> dict[str, float | None]:
