@@ -37,7 +37,8 @@ def test_reconstruct_writes_every_output_and_a_report(tiny_scene, tmp_path):
     from ggpt.eval.cli import evaluate_file
 
     assert evaluate_file(out / "refined.npz", tiny_scene)["auc10"] == pytest.approx(r.metrics["refined"]["auc10"])
-    assert set(json.loads((out / "metrics.json").read_text())) == {"prior", "refined"}
+    assert set(json.loads((out / "metrics.json").read_text())) == {"prior", "refined", "sparse"}
+    assert all(c["registered"] for c in cams)
     html = (out / "report.html").read_text()
     assert html.count("data:image/png;base64,") >= 8 and "http://" not in html and "https://" not in html
     assert "Against ground truth" in html and "auc5" in html

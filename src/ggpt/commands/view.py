@@ -81,7 +81,7 @@ def build_scene(server, folder: Path, max_points: int = 300000) -> dict:
 
     nodes: dict = {}
     centres = []
-    views = json.loads((folder / "cameras.json").read_text())["views"]
+    views = [v for v in json.loads((folder / "cameras.json").read_text())["views"] if v.get("registered", True)]
     for v in views:
         centres.append(v["center"])
     centres = np.asarray(centres)

@@ -5,7 +5,8 @@ Accepted (``path``; default: the scene folder's ``prior.npz``):
   (N, 4, 4) or (N, 3, 4) world-to-camera, ``intrinsics`` (N, 3, 3) at H, W, pixel centre (0, 0).
   VGGT's names ``world_points`` / ``world_points_conf`` are read as ``points`` / ``conf``; instead of
   points a ``depth`` (N, H, W) or (N, H, W, 1) z-depth is unprojected with the cameras; a missing
-  confidence is 1 everywhere;
+  confidence is 1 everywhere; an optional ``registered`` (N,) bool marks views the model could not
+  place (False: left out of the reconstruction);
 - a folder in the official GGPT custom-eval layout: ``prior.npz`` inside it, or else
   ``extrinsics.npy`` + ``intrinsics.npy`` + one ``depths/NAME.npy`` (H, W) per view (optional
   ``conf/NAME.npy``), views in name order.
@@ -75,6 +76,8 @@ def read_arrays(path: Path, names: list[str]) -> dict[str, np.ndarray]:
     if missing:
         raise ValidationError(f"prior {path}: missing {', '.join(missing)}; has {sorted(keys)}")
     arrays["extrinsics"], arrays["intrinsics"] = out["extrinsics"], out["intrinsics"]
+    if "registered" in out:
+        arrays["registered"] = out["registered"]
     return arrays
 
 
@@ -113,6 +116,10 @@ def _load(p: Path, ndim: int | None, expected: str) -> np.ndarray:
 
 def to_prior(arrays: dict[str, np.ndarray], source: str) -> Prior:
     """A validated Prior from raw arrays (depth unprojected; (N, 3, 4) extrinsics completed)."""
+    from ggpt.io.prior import check_registered
+
+    arrays = dict(arrays)
+    registered = arrays.pop("registered", None)
     for k, a in arrays.items():
         if not np.issubdtype(a.dtype, np.floating):
             raise ValidationError(f"{source}: '{k}' has dtype {a.dtype}; expected floating point")
@@ -146,7 +153,7 @@ def to_prior(arrays: dict[str, np.ndarray], source: str) -> Prior:
         conf = conf[..., 0] if conf.ndim == 4 and conf.shape[-1] == 1 else conf
         conf_t = torch.from_numpy(conf.astype(np.float32))
     cams = Cameras(torch.from_numpy(ext), torch.from_numpy(K), w, h, source=source)
-    return Prior(points, conf_t, cams, source=source)
+    return Prior(points, conf_t, cams, source=source, registered=check_registered(registered, n, source))
 
 
 def fit_to_views(prior: Prior, scene: Scene, path: Path) -> Prior:
@@ -167,4 +174,4 @@ def fit_to_views(prior: Prior, scene: Scene, path: Path) -> Prior:
     K = scale_intrinsics(prior.cameras.intrinsics, v.width / w, v.height / h)
     cams = Cameras(prior.cameras.extrinsics, K, v.width, v.height, source=prior.source)
     return Prior(prior.points[:, ys][:, :, xs].contiguous(), prior.conf[:, ys][:, :, xs].contiguous(), cams,
-                 source=prior.source)
+                 source=prior.source, registered=prior.registered)

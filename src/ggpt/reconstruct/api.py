@@ -5,6 +5,9 @@ Stages, each cached in ``OUT/cache/`` (``ggpt.reconstruct.cache``):
     -> outputs (``ggpt.reconstruct.outputs``) -> report.html (``ggpt.report``)
 Everything the user can get wrong (options, files, images) is checked before the prior runs, and
 raises ``ValidationError`` naming the file and the problem; nothing in OUT is written before that.
+Views the prior could not place (``Prior.registered``; known poses place every view) are left out
+of grounding, refinement and the dense and COLMAP outputs, with a warning naming them; they stay in
+``cameras.json`` as ``"registered": false``. Fewer than 2 placed views is a ``ValidationError``.
 """
 
 from __future__ import annotations
@@ -85,15 +88,18 @@ class ReconstructResult:
         out: the output folder.
         paths: output name -> path (``ff_points``, ``sfm_points``, ``ggpt_points``, ``prior``,
             ``refined``, ``depths``, ``cameras``, ``sparse``, ``images``, ``report``, ...).
-        inputs: the checked inputs (views, files, ground truth if any).
-        prior: the prior (with known cameras applied).
+        inputs: the checked inputs of the placed views (views, files, ground truth if any).
+        prior: the prior of the placed views (with known cameras applied).
         sfm: the grounding's SfM result (cameras after BA, X_s, guidance).
         reconstruction: the refined dense point maps and cameras.
         timings: seconds per stage (``time_<stage>_s``; a cached stage keeps the time it took when it ran).
         cached: the stages loaded from the cache instead of run.
         coverage: (N,) fraction of each view's pixels with a trusted match (M_DLT) to another view.
-        metrics: with ground truth, {"prior": {...}, "refined": {...}} (``ggpt.eval.metrics``), else None.
+        metrics: with ground truth, {"prior": {...}, "refined": {...}, "sparse": {...}} (``ggpt.eval.metrics``;
+            the views left out count as misses), else None.
         rounds: what each grounding round did.
+        unregistered: the views the prior could not place, in input order: ``index`` (among the
+            inputs), ``name``, ``file``, ``original_size``.
     """
 
     out: Path
@@ -107,6 +113,7 @@ class ReconstructResult:
     coverage: np.ndarray
     metrics: dict | None = None
     rounds: list[dict] = field(default_factory=list)
+    unregistered: list[dict] = field(default_factory=list)
 
 
 def reconstruct(input: str | Path, out: str | Path, config: ReconstructConfig | None = None,
@@ -148,6 +155,8 @@ def reconstruct(input: str | Path, out: str | Path, config: ReconstructConfig | 
         cache.save("prior", key, C.prior_arrays(prior), meta)
     timings["time_prior_s"] = meta["time_s"]
     bar.update()
+    all_inputs = inputs
+    inputs, prior, unregistered = placed_views(inputs, prior)
 
     bar.set_description("grounding")
     sfm_config = sfm_config_for(inputs)
@@ -197,8 +206,11 @@ def reconstruct(input: str | Path, out: str | Path, config: ReconstructConfig | 
     bar.update()
 
     bar.set_description("outputs")
-    metrics = evaluate(inputs, prior, rec)
-    result = ReconstructResult(out, {}, inputs, prior, sfm, rec, timings, cached, np.asarray(coverage), metrics, rounds)
+    t0 = time.perf_counter()
+    metrics = evaluate(all_inputs, [u["index"] for u in unregistered], prior, sfm, rec)
+    result = ReconstructResult(out, {}, inputs, prior, sfm, rec, timings, cached, np.asarray(coverage), metrics, rounds,
+                               unregistered)
+    timings["time_metrics_s"] = time.perf_counter() - t0
     from ggpt.reconstruct.outputs import write_outputs
 
     t0 = time.perf_counter()
@@ -300,6 +312,24 @@ def run_prior(backend: str, path: Path | None, inputs: Inputs, config: Reconstru
     return prior
 
 
+def placed_views(inputs: Inputs, prior: Prior) -> tuple[Inputs, Prior, list[dict]]:
+    """The inputs and prior of the views the prior placed, and a record of those it did not."""
+    missing = prior.unregistered()
+    if not missing:
+        return inputs, prior, []
+    n, names = len(prior), inputs.views.names
+    keep = [i for i in range(n) if i not in set(missing)]
+    left_out = ", ".join(names[i] for i in missing)
+    if len(keep) < 2:
+        raise ValidationError(f"prior {prior.source}: placed {len(keep)} of {n} views (not placed: {left_out}); a "
+                              "reconstruction needs at least 2 placed views (give --poses, or photos that overlap more)")
+    log.warning("the prior could not place %d of %d views; left out of the reconstruction: %s", len(missing), n,
+                left_out)
+    record = [{"index": i, "name": names[i], "file": inputs.files[i], "original_size": inputs.views.original_sizes[i]}
+              for i in missing]
+    return inputs.subset(keep), prior.subset(keep), record
+
+
 def sfm_config_for(inputs: Inputs):
     """The SfM options the inputs call for: known K keeps the focal fixed, known poses skip BA,
     mixed image sizes give one PINHOLE camera per view."""
@@ -314,14 +344,28 @@ def sfm_config_for(inputs: Inputs):
     return SfMConfig(ba=ba, run_ba=inputs.poses is None)
 
 
-def evaluate(inputs: Inputs, prior: Prior, rec: Reconstruction) -> dict | None:
-    """Metrics of the prior and of the refinement against ground truth, when the input has it."""
-    if inputs.gt is None:
-        return None
-    from ggpt.eval.metrics import evaluate_points
+def evaluate(inputs: Inputs, unregistered: list[int], prior: Prior, sfm: SfMResult, rec: Reconstruction) -> dict | None:
+    """Metrics of the prior, the refinement and X_s against ground truth, when the input has it.
 
-    return {"prior": evaluate_points(prior.points, inputs.gt, prior.cameras),
-            "refined": evaluate_points(rec.points, inputs.gt, rec.cameras)}
+    ``inputs`` are all the views; the ``unregistered`` ones (left out of ``prior``, ``sfm`` and ``rec``)
+    count as misses.
+    """
+    gt = inputs.gt
+    if gt is None:
+        return None
+    from ggpt.eval.metrics import evaluate_points, evaluate_sparse, expand_views, first_observations
+
+    n = len(gt.cameras)
+    placed = [i for i in range(n) if i not in set(unregistered)]
+    out = {}
+    for key, m in (("prior", prior), ("refined", rec)):
+        points, cameras, present = expand_views(m.points, m.cameras, placed, n)
+        out[key] = evaluate_points(points, gt, cameras, present=present)
+    if bool(gt.valid.any()):
+        view, pix = first_observations(sfm.obs_point, sfm.obs_view, sfm.obs_pixel, len(sfm.points))
+        view = torch.where(view >= 0, torch.tensor(placed)[view.clamp_min(0)], view)
+        out["sparse"] = evaluate_sparse(sfm.points, view, pix, gt)
+    return out
 
 
 def _file_hash(path) -> str | None:

@@ -96,11 +96,14 @@ def cameras_from(a: dict[str, np.ndarray], prefix: str = "") -> Cameras:
 
 
 def prior_arrays(p: Prior) -> dict[str, np.ndarray]:
-    return {"points": p.points.numpy(), "conf": p.conf.numpy(), **cameras_arrays(p.cameras)}
+    extra = {} if p.registered is None else {"registered": p.registered.numpy()}
+    return {"points": p.points.numpy(), "conf": p.conf.numpy(), **cameras_arrays(p.cameras), **extra}
 
 
 def prior_from(a: dict[str, np.ndarray], source: str = "") -> Prior:
-    return Prior(torch.from_numpy(a["points"]), torch.from_numpy(a["conf"]), cameras_from(a), source=source)
+    reg = torch.from_numpy(a["registered"]) if "registered" in a else None
+    return Prior(torch.from_numpy(a["points"]), torch.from_numpy(a["conf"]), cameras_from(a), source=source,
+                 registered=reg)
 
 
 SFM_TENSORS = ("points", "colors", "obs_point", "obs_view", "obs_pixel", "guidance", "guidance_mask")

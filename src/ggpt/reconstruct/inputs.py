@@ -30,7 +30,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -75,6 +75,14 @@ class Inputs:
     mixed_sizes: bool = False
     warnings: list[str] = field(default_factory=list)
     fingerprint: str = ""
+
+    def subset(self, idx: list[int]) -> "Inputs":
+        """The inputs of views ``idx`` only (same fingerprint: later stages' keys follow the prior's)."""
+        sizes = [self.views.original_sizes[i] for i in idx]
+        return replace(self, views=self.views.subset(idx), files=[self.files[i] for i in idx],
+                       gt=None if self.gt is None else self.gt.subset(idx),
+                       intrinsics=None if self.intrinsics is None else self.intrinsics[idx],
+                       poses=None if self.poses is None else self.poses[idx], mixed_sizes=len(set(sizes)) > 1)
 
 
 def load_inputs(source: str | Path, *, width: int = WORKING_WIDTH, max_views: int | None = None,

@@ -52,19 +52,20 @@ def pose_similarity(prior_ext: Tensor, known_ext: Tensor, prior_depth: float) ->
 def apply_known_cameras(prior: Prior, intrinsics: Tensor | None = None, poses: Tensor | None = None) -> Prior:
     """The prior with known intrinsics (N, 3, 3) and/or known world-to-camera poses (N, 4, 4).
 
-    Both at the prior's working size. Points follow the poses by one similarity; depth along each
-    ray is the prior's.
+    Both at the prior's working size. Points follow the poses by one similarity, fitted on the views
+    the prior placed; depth along each ray is the prior's. Known poses place every view.
     """
     if intrinsics is None and poses is None:
         return prior
-    points, ext = prior.points, prior.cameras.extrinsics
+    points, ext, registered = prior.points, prior.cameras.extrinsics, prior.registered
     K = intrinsics if intrinsics is not None else prior.cameras.intrinsics
     if poses is not None:
-        R, t = ext[:, None, None, :3, :3], ext[:, None, None, :3, 3]
-        depth = float(((R @ points[..., None])[..., 0] + t)[..., 2].median())
-        sim = pose_similarity(ext, poses, abs(depth))
+        placed = [i for i in range(len(prior)) if i not in set(prior.unregistered())] or list(range(len(prior)))
+        R, t = ext[placed, None, None, :3, :3], ext[placed, None, None, :3, 3]
+        depth = float(((R @ points[placed][..., None])[..., 0] + t)[..., 2].median())
+        sim = pose_similarity(ext[placed], poses[placed], abs(depth))
         points = apply_sim3(Sim3(sim.scale, sim.R.float(), sim.t.float()), points)
         log.info("known poses: prior moved by a similarity of scale %.4g onto them", sim.scale)
-        ext = poses
+        ext, registered = poses, None
     cams = Cameras(ext.float(), K.float(), prior.cameras.width, prior.cameras.height, source="known cameras")
-    return Prior(points, prior.conf, cams, source=prior.source)
+    return Prior(points, prior.conf, cams, source=prior.source, registered=registered)

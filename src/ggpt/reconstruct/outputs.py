@@ -5,10 +5,11 @@ DIR/
   ff_points.ply      the prior's (feed-forward) dense cloud: colours + "confidence"
   sfm_points.ply     X_s, the sparse grounded cloud, with colours and "confidence" = observations per point
   ggpt_points.ply    the refined dense cloud: colours + "confidence"
-  prior.npz          the prior in the prior format (points, conf, extrinsics, intrinsics)
+  prior.npz          the prior in the prior format (points, conf, extrinsics, intrinsics, the views' names)
   refined.npz        the refinement in the same format (``ggpt eval DIR/refined.npz SCENE``)
   depths/NAME.npy    (H, W) z-depth of the refined points in their camera, up to scale; NAME.png colour-mapped
-  cameras.json       per view: file, original and working size, K at both, world-to-camera, centre
+  cameras.json       per view: file, original and working size, K at both, world-to-camera, centre;
+                     "registered": false (and no pose) for a view the prior could not place
   sparse/            COLMAP model (cameras.bin, images.bin, points3D.bin) at the original resolution
   images/            the original images the model refers to (converted to 8-bit RGB PNG only where a
                      reader could get them wrong: EXIF rotation, 16-bit, grayscale, alpha, other formats)
@@ -18,6 +19,7 @@ DIR/
   cache/             the stage cache (``--resume``)
 ```
 All clouds and cameras are in one frame: X_s's, which is the prior's frame (or the known poses').
+Views the prior could not place are in none of the clouds, maps, ``sparse/`` or ``images/``.
 """
 
 from __future__ import annotations
@@ -48,8 +50,8 @@ def write_outputs(result, colmap_max_points: int = 50000) -> dict[str, Path]:
     paths: dict[str, Path] = {}
     paths["ff_points"] = _ply(out / "ff_points.ply", prior.points, views.images, prior.conf)
     paths["ggpt_points"] = _ply(out / "ggpt_points.ply", rec.points, rec.colors, rec.conf)
-    paths["prior"] = _prior(out / "prior.npz", prior)
-    paths["refined"] = _prior(out / "refined.npz", Prior(rec.points, rec.conf, rec.cameras))
+    paths["prior"] = _prior(out / "prior.npz", prior, views.names)
+    paths["refined"] = _prior(out / "refined.npz", Prior(rec.points, rec.conf, rec.cameras), views.names)
     paths["depths"] = write_depths(out / "depths", rec.points, rec.cameras, views.names)
     with atomic_dir(out / "images") as tmp:
         names = [export_image(f, tmp) for f in result.inputs.files]
@@ -57,7 +59,8 @@ def write_outputs(result, colmap_max_points: int = 50000) -> dict[str, Path]:
     paths["sfm_points"] = _ply(out / "sfm_points.ply", sfm.points, sfm.colors, track_lengths(sfm).float())
     paths["sparse"] = write_sparse(out / "sparse", sfm, names, views.original_sizes, colmap_max_points)
     paths["sfm"] = write_text(out / "sfm.json", json.dumps(jsonable(sfm_summary(result)), indent=1))
-    paths["cameras"] = write_text(out / "cameras.json", json.dumps(cameras_summary(rec.cameras, views, names), indent=1))
+    paths["cameras"] = write_text(out / "cameras.json", json.dumps(
+        cameras_summary(rec.cameras, views, names, result.unregistered), indent=1))
     if result.metrics is not None:
         paths["metrics"] = write_text(out / "metrics.json", json.dumps(jsonable(result.metrics), indent=1))
     return paths
@@ -94,14 +97,15 @@ def sfm_summary(result) -> dict:
     """sfm.json: what grounding did (BA's decision and reason, rounds, counts) and the timings."""
     sfm = result.sfm
     return {**result.timings, "ba_converged": sfm.ba_converged, "ba": sfm.ba_report, "rounds": result.rounds,
-            "excluded_views": sfm.excluded_views, "num_points": len(sfm.points),
+            "excluded_views": sfm.excluded_views, "unregistered_views": [u["name"] for u in result.unregistered],
+            "num_points": len(sfm.points),
             "num_observations": len(sfm.obs_point), "guided_fraction": float(sfm.guidance_mask.float().mean()),
             "matching_coverage": {n: float(c) for n, c in zip(result.inputs.views.names, result.coverage)}}
 
 
-def _prior(path: Path, prior: Prior) -> Path:
+def _prior(path: Path, prior: Prior, names: list[str]) -> Path:
     with atomic_path(path) as tmp:
-        write_prior(prior, tmp, compress=False)  # float maps barely compress; zlib cost seconds
+        write_prior(prior, tmp, compress=False, names=names)  # float maps barely compress; zlib cost seconds
     return path
 
 
@@ -150,14 +154,23 @@ def export_image(src: Path, folder: Path) -> str:
     return name
 
 
-def cameras_summary(cameras: Cameras, views, names: list[str]) -> dict:
-    """cameras.json: conventions and, per view, the intrinsics at both sizes and the pose."""
+def cameras_summary(cameras: Cameras, views, names: list[str], unregistered: list[dict] = ()) -> dict:
+    """cameras.json: conventions and, per view in input order, the intrinsics at both sizes and the
+    pose; a view the prior could not place (``unregistered``, see ``ReconstructResult``) has none."""
+    missing = {u["index"]: u for u in unregistered}
+    placed = iter(range(len(views)))
     per_view = []
-    for i, (stem, name, (w0, h0)) in enumerate(zip(views.names, names, views.original_sizes)):
+    for k in range(len(views) + len(missing)):
+        if k in missing:
+            w0, h0 = missing[k]["original_size"]
+            per_view.append({"name": missing[k]["name"], "registered": False, "original_size": [w0, h0]})
+            continue
+        i = next(placed)
+        stem, name, (w0, h0) = views.names[i], names[i], views.original_sizes[i]
         K = cameras.intrinsics[i].double()
         E = cameras.extrinsics[i].double()
         K0 = scale_intrinsics(K, w0 / cameras.width, h0 / cameras.height)
-        per_view.append({"name": stem, "image": f"images/{name}", "original_size": [w0, h0],
+        per_view.append({"name": stem, "registered": True, "image": f"images/{name}", "original_size": [w0, h0],
                          "working_size": [cameras.width, cameras.height], "K_original": K0.tolist(),
                          "K_working": K.tolist(), "world_to_camera": E.tolist(),
                          "center": cameras.centers[i].tolist()})

@@ -66,6 +66,9 @@ def build_report(result) -> str:
              f"{': ' + html.escape(str(sfm.ba_report.get('ba_reason', ''))) if sfm.ba_report.get('ba_reason') else ''}.</p>"]
     if result.inputs.warnings:
         parts.append("<p class=note>" + "<br>".join(html.escape(w) for w in result.inputs.warnings) + "</p>")
+    if result.unregistered:
+        parts.append("<p class=note>views the prior could not place, left out of the reconstruction: "
+                     + ", ".join(html.escape(u["name"]) for u in result.unregistered) + "</p>")
     if sfm.excluded_views:
         parts.append("<p class=note>views left out of BA and DLT (no trusted matches): "
                      + ", ".join(html.escape(names[i]) for i in sfm.excluded_views) + "</p>")
