@@ -102,6 +102,23 @@ def test_grounded_start_is_on_bas_cameras_and_closer_to_the_truth():
     assert err(start.points) < 0.5 * err(prior.points)
 
 
+def test_demo_is_reconstruct_on_the_sample_and_prints_the_metrics_table(tmp_path, capsys):
+    import json
+
+    from ggpt.cli import main
+
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--width", "128", "--quiet"]) == 0
+    for name in ("ggpt_points.ply", "cameras.json", "report.html", "metrics.json", "sfm.json", "depths", "sparse"):
+        assert (out / name).exists(), name
+    assert not (out / "dense.ply").exists() and not (out / "guidance.npz").exists()
+    text = capsys.readouterr().out
+    assert "| stage | auc5 | auc10 | depth_rel | depth_inlier_1.03 | pose_auc1 | pose_auc5 |" in text
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert f"| refined (baseline) | {metrics['refined']['auc5']:.2f} |" in text
+    assert metrics["refined"]["auc5"] > metrics["prior"]["auc5"] and "accuracy_1cm" in metrics["sparse"]
+
+
 def test_demo_refuses_ggpt_without_weights_before_running_a_stage(tmp_path, capsys, monkeypatch):
     from ggpt.cli import main
 

@@ -216,3 +216,46 @@ def test_known_intrinsics_are_scaled_to_the_working_size_and_kept_by_ba(tiny_sce
     from ggpt.reconstruct.api import sfm_config_for
 
     assert not sfm_config_for(r.inputs).ba.refine_focal and sfm_config_for(r.inputs).run_ba
+
+
+def mark_unplaced(scene, flags) -> None:
+    """Rewrite the scene's prior.npz with these ``registered`` flags."""
+    from ggpt.io.prior import write_prior
+    from ggpt.types import Prior
+
+    p = read_prior(scene / "prior.npz")
+    write_prior(Prior(p.points, p.conf, p.cameras, registered=torch.tensor(flags)), scene / "prior.npz")
+
+
+def test_a_view_the_prior_could_not_place_is_left_out_and_named(tiny_scene, tmp_path, caplog):
+    mark_unplaced(tiny_scene, [True, False, True])
+    out = tmp_path / "out"
+    r = ggpt.reconstruct(tiny_scene, out, **FAST)
+    assert [u["name"] for u in r.unregistered] == ["000001"] and r.inputs.views.names == ["000000", "000002"]
+    assert "the prior could not place 1 of 3 views; left out of the reconstruction: 000001" in caplog.text
+    cams = json.loads((out / "cameras.json").read_text())["views"]
+    assert [(c["name"], c["registered"]) for c in cams] == [("000000", True), ("000001", False), ("000002", True)]
+    assert "world_to_camera" not in cams[1] and cams[1]["original_size"] == [128, 96]
+    assert len(read_ply(out / "ggpt_points.ply")["x"]) == len(read_ply(out / "ff_points.ply")["x"]) == 2 * 48 * 64
+    assert sorted(p.name for p in (out / "depths").glob("*.npy")) == ["000000.npy", "000002.npy"]
+    model = pycolmap.Reconstruction(str(out / "sparse"))
+    assert sorted(im.name for im in model.images.values()) == ["000000.png", "000002.png"]
+    assert json.loads((out / "sfm.json").read_text())["unregistered_views"] == ["000001"]
+    assert "could not place, left out of the reconstruction: 000001" in (out / "report.html").read_text()
+    # scored against all three views: the missing one's pixels and pairs fail
+    assert r.metrics["refined"]["auc10"] <= 100 * 2 / 3 + 1e-6 and r.metrics["refined"]["pose_auc10"] <= 100 / 3 + 1e-6
+    from ggpt.eval.cli import evaluate_file
+
+    assert evaluate_file(out / "refined.npz", tiny_scene)["missing_views"] == ["000001"]
+
+
+def test_fewer_than_two_placed_views_fail_and_known_poses_place_every_view(tiny_scene, tmp_path):
+    mark_unplaced(tiny_scene, [True, False, False])
+    with pytest.raises(ValidationError, match=r"placed 1 of 3 views \(not placed: 000001, 000002\); a reconstruction "
+                                              "needs at least 2 placed views"):
+        ggpt.reconstruct(tiny_scene, tmp_path / "out", **FAST)
+    assert not (tmp_path / "out" / "ggpt_points.ply").exists()
+    np.save(tmp_path / "poses.npy", np.load(tiny_scene / "extrinsics.npy"))
+    r = ggpt.reconstruct(tiny_scene, tmp_path / "posed", report=False, poses=tmp_path / "poses.npy", **FAST)
+    assert r.unregistered == [] and len(r.inputs.views) == 3 and r.prior.registered is None
+    assert all(c["registered"] for c in json.loads((tmp_path / "posed" / "cameras.json").read_text())["views"])

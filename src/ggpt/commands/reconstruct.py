@@ -56,7 +56,9 @@ def run(args: argparse.Namespace) -> int:
                                resume=args.resume, report=not args.no_report, progress=not args.quiet)
     result = reconstruct(args.input, args.out, config)
     sfm, rec = result.sfm, result.reconstruction
-    print(f"{len(result.inputs.views)} views, {len(sfm.points)} X_s points, BA "
+    placed = len(result.inputs.views)
+    views = f"{placed} of {placed + len(result.unregistered)} views placed" if result.unregistered else f"{placed} views"
+    print(f"{views}, {len(sfm.points)} X_s points, BA "
           f"{'accepted' if sfm.ba_converged else 'not accepted (prior cameras kept)'}, refiner {rec.method}")
     if result.cached:
         print("from the cache: " + ", ".join(result.cached))

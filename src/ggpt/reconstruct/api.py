@@ -8,6 +8,8 @@ raises ``ValidationError`` naming the file and the problem; nothing in OUT is wr
 Views the prior could not place (``Prior.registered``; known poses place every view) are left out
 of grounding, refinement and the dense and COLMAP outputs, with a warning naming them; they stay in
 ``cameras.json`` as ``"registered": false``. Fewer than 2 placed views is a ``ValidationError``.
+When grounding links fewer than ``MIN_LINKED`` pixels to X_s (views that share no trusted match),
+the result is the prior itself (refiner "prior", its own cameras), with a warning.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from ggpt.types import Prior, Reconstruction, Scene, SfMResult, ValidationError
 log = logging.getLogger(__name__)
 
 STAGES = ("prior", "grounding", "refinement")
+MIN_LINKED = 3  # pixels linked to X_s below which no refiner can align the prior: the prior is the result
 
 
 @dataclass
@@ -191,16 +194,21 @@ def reconstruct(input: str | Path, out: str | Path, config: ReconstructConfig | 
     key = C.stage_key(key, method=method, checkpoint=_file_hash(checkpoint), **options)
     hit = cache.load("refinement", key)
     if hit is not None:
-        rec, meta = C.reconstruction_from(hit[0], method), hit[1]
+        rec, meta = C.reconstruction_from(hit[0], hit[1].get("method", method)), hit[1]
         cached.append("refinement")
     else:
         from ggpt.refine.api import refine
         from ggpt.refine.baseline import BaselineConfig
 
         t0 = time.perf_counter()
-        rec = refine(prior, sfm, method=method, checkpoint=checkpoint, colors=inputs.views.images,
-                     config=BaselineConfig(precision=True) if weighted else None)
-        meta = {"time_s": time.perf_counter() - t0}
+        if int(sfm.guidance_mask.sum()) < MIN_LINKED:
+            log.warning("grounding linked %d pixels to X_s (the views share no trusted matches): the result is the "
+                        "prior as it is, on its own cameras", int(sfm.guidance_mask.sum()))
+            rec = Reconstruction(prior.points, prior.conf, prior.cameras, inputs.views.images, method="prior")
+        else:
+            rec = refine(prior, sfm, method=method, checkpoint=checkpoint, colors=inputs.views.images,
+                         config=BaselineConfig(precision=True) if weighted else None)
+        meta = {"time_s": time.perf_counter() - t0, "method": rec.method}
         cache.save("refinement", key, C.reconstruction_arrays(rec), meta)
     timings["time_refine_s"] = meta["time_s"]
     bar.update()
