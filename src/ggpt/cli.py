@@ -49,9 +49,13 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         return int(args.func(args) or 0)
-    except (ValidationError, FileNotFoundError) as exc:
-        print(f"ggpt {args.command}: error: {exc}", file=sys.stderr)
+    except (ValidationError, OSError) as exc:  # a missing, unreadable or unwritable file is the user's to fix
+        what = f"{exc.filename}: {exc.strerror}" if isinstance(exc, OSError) and exc.filename and exc.strerror else exc
+        print(f"ggpt {args.command}: error: {what}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt as exc:
+        print(f"ggpt {args.command}: {str(exc) or 'interrupted'}", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

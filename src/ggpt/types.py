@@ -19,6 +19,10 @@ class ValidationError(ValueError):
     """Raised when data entering ggpt has the wrong shape, dtype or values."""
 
 
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C during a command, with a message that says what was kept and how to go on."""
+
+
 def _check(t: object, name: str, shape: tuple, *, dtype_kind: str = "float",
            finite: bool = True, source: str = "") -> Tensor:
     """Check a tensor against an expected shape; ``None`` entries are free, ints fixed.

@@ -44,13 +44,16 @@ class Prediction:
 
 def load_prediction(path: Path) -> Prediction:
     """A prior-format .npz (``names`` and ``registered`` optional) or a point-map .npy."""
+    if not path.exists():
+        raise FileNotFoundError(f"prediction {path} does not exist")
     if path.suffix == ".npz":
         prior = read_prior(path)
         return Prediction(prior.points, prior.cameras, read_names(path), prior.registered)
     if path.suffix == ".npy":
-        if not path.exists():
-            raise FileNotFoundError(f"prediction {path} does not exist")
-        a = np.load(path, allow_pickle=False)
+        try:
+            a = np.load(path, allow_pickle=False)
+        except (ValueError, OSError) as exc:
+            raise ValidationError(f"prediction {path}: not a readable .npy file ({exc})") from exc
         if a.ndim != 4 or a.shape[-1] != 3 or not np.issubdtype(a.dtype, np.floating):
             raise ValidationError(f"prediction {path}: shape {a.shape} dtype {a.dtype}; expected float (N, H, W, 3)")
         if not np.isfinite(a).all():

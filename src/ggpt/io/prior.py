@@ -18,8 +18,7 @@ PRIOR_KEYS = ("points", "conf", "extrinsics", "intrinsics")
 def read_prior(path: str | Path) -> Prior:
     """Read and validate a prior ``.npz`` (every failure names the file and what was expected)."""
     path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"prior {path} does not exist")
+    check_npz(path, "prior")
     try:
         with np.load(path, allow_pickle=False) as data:
             missing = [k for k in PRIOR_KEYS if k not in data]
@@ -43,6 +42,15 @@ def read_prior(path: str | Path) -> Prior:
                    torch.from_numpy(arrays["intrinsics"].astype(np.float32)), w, h, source=src)
     return Prior(torch.from_numpy(pts.astype(np.float32)), torch.from_numpy(arrays["conf"].astype(np.float32)), cams,
                  source=src, registered=check_registered(registered, n, src))
+
+
+def check_npz(path: Path, what: str) -> None:
+    """Fail with one line when ``path`` is missing or not a zip archive (a truncated or corrupt .npz)."""
+    if not path.exists():
+        raise FileNotFoundError(f"{what} {path} does not exist")
+    if not zipfile.is_zipfile(path):
+        raise ValidationError(f"{what} {path}: not a readable .npz file (not a whole zip archive: truncated, "
+                              "corrupt or another format)")
 
 
 def check_registered(registered: np.ndarray | None, n: int, source: str) -> torch.Tensor | None:

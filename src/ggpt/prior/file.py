@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from ggpt.geometry.camera import depth_to_world, scale_intrinsics
+from ggpt.io.prior import check_npz, check_registered
 from ggpt.types import Cameras, Prior, Scene, ValidationError
 
 log = logging.getLogger(__name__)
@@ -57,6 +58,7 @@ def read_arrays(path: Path, names: list[str]) -> dict[str, np.ndarray]:
         if (path / "prior.npz").is_file():
             return read_arrays(path / "prior.npz", names)
         return _read_folder(path, names)
+    check_npz(path, "prior")
     try:
         with np.load(path, allow_pickle=False) as data:
             keys = set(data.files)
@@ -116,8 +118,6 @@ def _load(p: Path, ndim: int | None, expected: str) -> np.ndarray:
 
 def to_prior(arrays: dict[str, np.ndarray], source: str) -> Prior:
     """A validated Prior from raw arrays (depth unprojected; (N, 3, 4) extrinsics completed)."""
-    from ggpt.io.prior import check_registered
-
     arrays = dict(arrays)
     registered = arrays.pop("registered", None)
     for k, a in arrays.items():

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import importlib.util
 import logging
+import os
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -29,7 +30,7 @@ from ggpt.pipeline import GroundingConfig
 from ggpt.reconstruct import cache as C
 from ggpt.reconstruct.inputs import Inputs, load_inputs
 from ggpt.reconstruct.known import apply_known_cameras
-from ggpt.types import Prior, Reconstruction, Scene, SfMResult, ValidationError
+from ggpt.types import Interrupted, Prior, Reconstruction, Scene, SfMResult, ValidationError
 
 log = logging.getLogger(__name__)
 
@@ -135,13 +136,26 @@ def reconstruct(input: str | Path, out: str | Path, config: ReconstructConfig | 
     out = Path(out)
     method, checkpoint = check_options(config)
     backend, prior_path = resolve_prior(config)
+    check_output(out)
     inputs = load_inputs(input, width=config.width, max_views=config.max_views, frames=config.frames,
                          frames_dir=out / "cache" / "frames", intrinsics=config.intrinsics, poses=config.poses)
     prior_path = check_prior_source(backend, prior_path, inputs)
+    progress = _Progress(config.progress)
+    try:
+        return _run_stages(inputs, out, config, method, checkpoint, backend, prior_path, progress)
+    except KeyboardInterrupt as exc:
+        raise Interrupted(f"interrupted during the {progress.stage} stage; finished stages are kept in "
+                          f"{out / 'cache'}: run the same command with --resume to go on") from exc
+    finally:
+        progress.close()
+
+
+def _run_stages(inputs: Inputs, out: Path, config: ReconstructConfig, method: str, checkpoint, backend: str,
+                prior_path: Path | None, bar: "_Progress") -> ReconstructResult:
+    """The stages of ``reconstruct`` after its checks, each cached (see the module docstring)."""
     cache = C.StageCache(out / "cache", config.resume)
     timings: dict[str, float] = {}
     cached: list[str] = []
-    bar = _bar(config.progress)
     t_all = time.perf_counter()
 
     bar.set_description("prior")
@@ -159,7 +173,7 @@ def reconstruct(input: str | Path, out: str | Path, config: ReconstructConfig | 
     timings["time_prior_s"] = meta["time_s"]
     bar.update()
     all_inputs = inputs
-    inputs, prior, unregistered = placed_views(inputs, prior)
+    inputs, prior, unregistered = placed_views(inputs, prior, backend)
 
     bar.set_description("grounding")
     sfm_config = sfm_config_for(inputs)
@@ -231,11 +245,23 @@ def reconstruct(input: str | Path, out: str | Path, config: ReconstructConfig | 
 
         result.paths["report"] = write_report(result, out / "report.html")
     bar.update()
-    bar.close()
     timings["time_total_s"] = time.perf_counter() - t_all
     log.info("reconstruct: %d views, %d X_s points, stages cached: %s; %.1f s", len(inputs.views), len(sfm.points),
              ", ".join(cached) or "none", timings["time_total_s"])
     return result
+
+
+def check_output(out: Path) -> None:
+    """OUT is a folder, or can become one, that this user may write (checked before anything is written)."""
+    if out.exists() and not out.is_dir():
+        raise ValidationError(f"--out {out}: is a file; expected a folder (new or from an earlier run)")
+    parent = out
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ValidationError(f"--out {out}: {parent} is a file, so no folder can be made under it")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValidationError(f"--out {out}: {parent} is not writable")
 
 
 def check_options(config: ReconstructConfig) -> tuple[str, str | Path | None]:
@@ -320,7 +346,7 @@ def run_prior(backend: str, path: Path | None, inputs: Inputs, config: Reconstru
     return prior
 
 
-def placed_views(inputs: Inputs, prior: Prior) -> tuple[Inputs, Prior, list[dict]]:
+def placed_views(inputs: Inputs, prior: Prior, backend: str) -> tuple[Inputs, Prior, list[dict]]:
     """The inputs and prior of the views the prior placed, and a record of those it did not."""
     missing = prior.unregistered()
     if not missing:
@@ -329,7 +355,7 @@ def placed_views(inputs: Inputs, prior: Prior) -> tuple[Inputs, Prior, list[dict
     keep = [i for i in range(n) if i not in set(missing)]
     left_out = ", ".join(names[i] for i in missing)
     if len(keep) < 2:
-        raise ValidationError(f"prior {prior.source}: placed {len(keep)} of {n} views (not placed: {left_out}); a "
+        raise ValidationError(f"--prior {backend}: the prior placed {len(keep)} of {n} views (not placed: {left_out}); a "
                               "reconstruction needs at least 2 placed views (give --poses, or photos that overlap more)")
     log.warning("the prior could not place %d of %d views; left out of the reconstruction: %s", len(missing), n,
                 left_out)
@@ -387,15 +413,26 @@ def _file_hash(path) -> str | None:
     return str(p.resolve()) + ";" + ";".join(f"{f.name}:{f.stat().st_size}:{f.stat().st_mtime_ns}" for f in files)
 
 
-class _NoBar:
-    def set_description(self, _: str) -> None: ...
-    def update(self, _: int = 1) -> None: ...
-    def close(self) -> None: ...
+class _Progress:
+    """The stage being run (an interruption names it) and, when shown, a progress bar over the stages."""
 
+    def __init__(self, show: bool):
+        self.stage = "inputs"
+        self.bar = None
+        if show:
+            from tqdm.auto import tqdm
 
-def _bar(progress: bool):
-    if not progress:
-        return _NoBar()
-    from tqdm.auto import tqdm
+            self.bar = tqdm(total=len(STAGES) + 2, unit="stage", bar_format="{desc}: {n}/{total} stages [{elapsed}]")
 
-    return tqdm(total=len(STAGES) + 2, unit="stage", bar_format="{desc}: {n}/{total} stages [{elapsed}]")
+    def set_description(self, stage: str) -> None:
+        self.stage = stage
+        if self.bar is not None:
+            self.bar.set_description(stage)
+
+    def update(self) -> None:
+        if self.bar is not None:
+            self.bar.update()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()

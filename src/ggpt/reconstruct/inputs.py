@@ -10,7 +10,8 @@ Rules for a user's folder (each broken rule is a ``ValidationError`` naming the 
 - files whose name is not an image's (``.txt``, ``.xmp``, ``.DS_Store``...) are **skipped with a
   warning**: photo folders carry sidecar files, and skipping them loses nothing;
 - a file with an image suffix that does not decode (a truncated JPEG, a renamed text file) **fails**:
-  it was meant as a view, and silently dropping a view changes the reconstruction;
+  it was meant as a view, and silently dropping a view changes the reconstruction; so does a view
+  of one flat colour (a black frame);
 - at least two views; two files with the same stem (``a.jpg``, ``a.png``) fail (outputs are named
   by stem); two files with identical pixels fail (a zero baseline triangulates nothing);
 - mixed sizes are handled: every view is resized to one working size (width 518, the height of the
@@ -44,6 +45,7 @@ log = logging.getLogger(__name__)
 
 VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg")
 MAX_ASPECT_CHANGE = 0.25  # relative aspect-ratio difference a view may be stretched by
+FLAT_STD = 1.0 / 255  # pixel standard deviation (of [0, 1] values) below which a view is one flat colour
 
 
 @dataclass
@@ -126,6 +128,7 @@ def load_inputs(source: str | Path, *, width: int = WORKING_WIDTH, max_views: in
         warnings.append(f"using {len(keep)} of {n_files} views, evenly spaced (--max-views {max_views})")
         files = [files[i] for i in keep]
     arrays, sizes, mixed = read_common_size(files, width, warnings)
+    check_texture(files, arrays)
     check_distinct(files, arrays)
     views = Views(torch.from_numpy(np.stack(arrays)), [p.stem for p in files], sizes)
     if kind == "scene" and (source / "extrinsics.npy").exists():
@@ -212,6 +215,15 @@ def read_common_size(files: list[Path], width: int, warnings: list[str]
         warnings.append(f"images of {len(set(sizes))} different sizes: bundle adjustment uses one PINHOLE "
                         "camera per view")
     return arrays, sizes, mixed
+
+
+def check_texture(files: list[Path], arrays: list[np.ndarray]) -> None:
+    """Fail on a view of one flat colour (a black frame, a lens cap): nothing in it can be matched."""
+    for p, a in zip(files, arrays):
+        if float(a.std()) < FLAT_STD:
+            rgb = tuple(int(round(float(c) * 255)) for c in a.reshape(-1, 3).mean(0))
+            raise ValidationError(f"image {p}: every pixel is about the same colour (RGB {rgb}); nothing in it can be "
+                                  "matched or placed: remove it")
 
 
 def check_distinct(files: list[Path], arrays: list[np.ndarray]) -> None:
