@@ -57,7 +57,9 @@ def run(args: argparse.Namespace) -> int:
     result = reconstruct(args.input, args.out, config)
     sfm, rec = result.sfm, result.reconstruction
     placed = len(result.inputs.views)
-    views = f"{placed} of {placed + len(result.unregistered)} views placed" if result.unregistered else f"{placed} views"
+    views = f"{placed} views"
+    if result.unregistered:
+        views = f"{placed} of {placed + len(result.unregistered)} views placed"
     print(f"{views}, {len(sfm.points)} X_s points, BA "
           f"{'accepted' if sfm.ba_converged else 'not accepted (prior cameras kept)'}, refiner {rec.method}")
     if result.cached:
@@ -67,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
         from ggpt.eval.table import markdown_table
 
         keys = ("auc5", "auc10", "pose_auc5")
-        print(markdown_table([{"": name, **{k: m.get(k) for k in keys}} for name, m in result.metrics.items()]))
+        rows = [{"": name, **{k: result.metrics[name].get(k) for k in keys}} for name in ("prior", "refined")]
+        print(markdown_table(rows))
     print(f"wrote {args.out}: " + ", ".join(sorted(p.name for p in result.paths.values())))
     return 0

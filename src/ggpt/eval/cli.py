@@ -87,7 +87,8 @@ def evaluate_file(prediction: Path, scene_dir: Path) -> dict:
     # evaluate at the prediction's resolution (518 wide for the paper's setting)
     scene = read_scene(scene_dir, target_width=pred.points.shape[2], with_prior=False)
     if scene.gt is None:
-        raise ValidationError(f"scene {scene_dir}: no ground truth (extrinsics.npy, intrinsics.npy) to evaluate against")
+        raise ValidationError(f"scene {scene_dir}: no ground truth (extrinsics.npy, intrinsics.npy) to evaluate "
+                              "against")
     if tuple(pred.points.shape[1:3]) != tuple(scene.gt.depths.shape[1:]):
         raise ValidationError(f"prediction {prediction}: point maps {tuple(pred.points.shape[:3])}; expected "
                               f"{tuple(scene.gt.depths.shape)} (N, H, W) of the scene at working resolution")

@@ -177,7 +177,8 @@ def evaluate_points(points: Tensor, gt: GroundTruth, cameras: Cameras | None = N
     return out
 
 
-def expand_views(points: Tensor, cameras: Cameras | None, idx: list[int], n: int) -> tuple[Tensor, Cameras | None, Tensor]:
+def expand_views(points: Tensor, cameras: Cameras | None, idx: list[int],
+                 n: int) -> tuple[Tensor, Cameras | None, Tensor]:
     """A prediction of views ``idx`` of ``n`` at all ``n`` (missing views: NaN points, identity
     camera), with its (n,) ``present`` mask for ``evaluate_points``."""
     present = torch.zeros(n, dtype=torch.bool)

@@ -355,8 +355,9 @@ def placed_views(inputs: Inputs, prior: Prior, backend: str) -> tuple[Inputs, Pr
     keep = [i for i in range(n) if i not in set(missing)]
     left_out = ", ".join(names[i] for i in missing)
     if len(keep) < 2:
-        raise ValidationError(f"--prior {backend}: the prior placed {len(keep)} of {n} views (not placed: {left_out}); a "
-                              "reconstruction needs at least 2 placed views (give --poses, or photos that overlap more)")
+        raise ValidationError(f"--prior {backend}: the prior placed {len(keep)} of {n} views (not placed: {left_out}); "
+                              "a reconstruction needs at least 2 placed views (give --poses, or photos that overlap "
+                              "more)")
     log.warning("the prior could not place %d of %d views; left out of the reconstruction: %s", len(missing), n,
                 left_out)
     record = [{"index": i, "name": names[i], "file": inputs.files[i], "original_size": inputs.views.original_sizes[i]}
