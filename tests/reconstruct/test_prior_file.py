@@ -71,3 +71,22 @@ def test_wrong_number_of_views_and_missing_keys_fail_naming_the_file(tmp_path, r
         get_backend("file")(Scene(room.views), path=tmp_path / "bad.npz")
     with pytest.raises(ValidationError, match="no path given and no prior.npz"):
         get_backend("file")(Scene(room.views))
+
+
+def test_registered_flags_are_read_written_and_checked(tmp_path, room):
+    from ggpt.io.prior import read_names, read_prior
+    from ggpt.types import Prior
+
+    p = room.prior()
+    flags = torch.tensor([True, False, True])
+    write_prior(Prior(p.points, p.conf, p.cameras, registered=flags), tmp_path / "prior.npz", names=["a", "b", "c"])
+    got = get_backend("file")(Scene(room.views, root=str(tmp_path)))
+    assert torch.equal(got.registered, flags) and got.unregistered() == [1]
+    assert torch.equal(read_prior(tmp_path / "prior.npz").registered, flags)
+    assert read_names(tmp_path / "prior.npz") == ["a", "b", "c"]
+    write_prior(p, tmp_path / "plain.npz")
+    assert read_prior(tmp_path / "plain.npz").registered is None and read_names(tmp_path / "plain.npz") is None
+    with np.load(tmp_path / "plain.npz") as z:
+        np.savez(tmp_path / "bad.npz", **{k: z[k] for k in z.files}, registered=np.ones(2))
+    with pytest.raises(ValidationError, match=r"'registered' has shape \(2,\) dtype float64; expected \(3,\) bool"):
+        get_backend("file")(Scene(room.views), path=tmp_path / "bad.npz")
