@@ -338,7 +338,8 @@ def test_a_changed_option_under_resume_runs_that_stage_and_the_later_ones_again(
     assert rc == 0 and not any(x.startswith("from the cache") for x in stdout.splitlines())
 
 
-EXTRA_ROWS = [(f"Ctrl-C in the {stage} stage, then the same command with `--resume`", "130, then 0",
+EXTRA_ROWS = [(f"Ctrl-C in the {stage} stage (over an earlier `--refine prior` run), then the same command with "
+               "`--resume`", "130, then 0",
                f"`{INTERRUPT.format(stage=stage, d='DIR')}`; then stdout: `from the cache: {RESUMED[stage]}`")
               for stage in STAGE_PATCHES] + [
     ("a changed option under `--resume` (`--refine prior`, then `--refine baseline --resume`)", "0",
