@@ -5,12 +5,18 @@ Stages, each cached in ``OUT/cache/`` (``ggpt.reconstruct.cache``):
     -> outputs (``ggpt.reconstruct.outputs``) -> report.html (``ggpt.report``)
 Everything the user can get wrong (options, files, images) is checked before the prior runs, and
 raises ``ValidationError`` naming the file and the problem; nothing in OUT is written before that.
+Views the prior could not place (``Prior.registered``; known poses place every view) are left out
+of grounding, refinement and the dense and COLMAP outputs, with a warning naming them; they stay in
+``cameras.json`` as ``"registered": false``. Fewer than 2 placed views is a ``ValidationError``.
+When grounding links fewer than ``MIN_LINKED`` pixels to X_s (views that share no trusted match),
+the result is the prior itself (refiner "prior", its own cameras), with a warning.
 """
 
 from __future__ import annotations
 
 import importlib.util
 import logging
+import os
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -24,11 +30,12 @@ from ggpt.pipeline import GroundingConfig
 from ggpt.reconstruct import cache as C
 from ggpt.reconstruct.inputs import Inputs, load_inputs
 from ggpt.reconstruct.known import apply_known_cameras
-from ggpt.types import Prior, Reconstruction, Scene, SfMResult, ValidationError
+from ggpt.types import Interrupted, Prior, Reconstruction, Scene, SfMResult, ValidationError
 
 log = logging.getLogger(__name__)
 
 STAGES = ("prior", "grounding", "refinement")
+MIN_LINKED = 3  # pixels linked to X_s below which no refiner can align the prior: the prior is the result
 
 
 @dataclass
@@ -86,15 +93,18 @@ class ReconstructResult:
         out: the output folder.
         paths: output name -> path (``ff_points``, ``sfm_points``, ``ggpt_points``, ``prior``,
             ``refined``, ``depths``, ``cameras``, ``sparse``, ``images``, ``report``, ...).
-        inputs: the checked inputs (views, files, ground truth if any).
-        prior: the prior (with known cameras applied).
+        inputs: the checked inputs of the placed views (views, files, ground truth if any).
+        prior: the prior of the placed views (with known cameras applied).
         sfm: the grounding's SfM result (cameras after BA, X_s, guidance).
         reconstruction: the refined dense point maps and cameras.
         timings: seconds per stage (``time_<stage>_s``; a cached stage keeps the time it took when it ran).
         cached: the stages loaded from the cache instead of run.
         coverage: (N,) fraction of each view's pixels with a trusted match (M_DLT) to another view.
-        metrics: with ground truth, {"prior": {...}, "refined": {...}} (``ggpt.eval.metrics``), else None.
+        metrics: with ground truth, {"prior": {...}, "refined": {...}, "sparse": {...}} (``ggpt.eval.metrics``;
+            the views left out count as misses), else None.
         rounds: what each grounding round did.
+        unregistered: the views the prior could not place, in input order: ``index`` (among the
+            inputs), ``name``, ``file``, ``original_size``.
     """
 
     out: Path
@@ -108,6 +118,7 @@ class ReconstructResult:
     coverage: np.ndarray
     metrics: dict | None = None
     rounds: list[dict] = field(default_factory=list)
+    unregistered: list[dict] = field(default_factory=list)
 
 
 def reconstruct(input: str | Path, out: str | Path, config: ReconstructConfig | None = None,
@@ -126,13 +137,26 @@ def reconstruct(input: str | Path, out: str | Path, config: ReconstructConfig | 
     out = Path(out)
     method, checkpoint = check_options(config)
     backend, prior_path = resolve_prior(config)
+    check_output(out)
     inputs = load_inputs(input, width=config.width, max_views=config.max_views, frames=config.frames,
                          frames_dir=out / "cache" / "frames", intrinsics=config.intrinsics, poses=config.poses)
     prior_path = check_prior_source(backend, prior_path, inputs)
+    progress = _Progress(config.progress)
+    try:
+        return _run_stages(inputs, out, config, method, checkpoint, backend, prior_path, progress)
+    except KeyboardInterrupt as exc:
+        raise Interrupted(f"interrupted during the {progress.stage} stage; finished stages are kept in "
+                          f"{out / 'cache'}: run the same command with --resume to go on") from exc
+    finally:
+        progress.close()
+
+
+def _run_stages(inputs: Inputs, out: Path, config: ReconstructConfig, method: str, checkpoint, backend: str,
+                prior_path: Path | None, bar: "_Progress") -> ReconstructResult:
+    """The stages of ``reconstruct`` after its checks, each cached (see the module docstring)."""
     cache = C.StageCache(out / "cache", config.resume)
     timings: dict[str, float] = {}
     cached: list[str] = []
-    bar = _bar(config.progress)
     t_all = time.perf_counter()
 
     bar.set_description("prior")
@@ -149,6 +173,8 @@ def reconstruct(input: str | Path, out: str | Path, config: ReconstructConfig | 
         cache.save("prior", key, C.prior_arrays(prior), meta)
     timings["time_prior_s"] = meta["time_s"]
     bar.update()
+    all_inputs = inputs
+    inputs, prior, unregistered = placed_views(inputs, prior, backend)
 
     bar.set_description("grounding")
     sfm_config = sfm_config_for(inputs, sparse_matcher(config))
@@ -183,23 +209,31 @@ def reconstruct(input: str | Path, out: str | Path, config: ReconstructConfig | 
     key = C.stage_key(key, method=method, checkpoint=_file_hash(checkpoint), **options)
     hit = cache.load("refinement", key)
     if hit is not None:
-        rec, meta = C.reconstruction_from(hit[0], method), hit[1]
+        rec, meta = C.reconstruction_from(hit[0], hit[1].get("method", method)), hit[1]
         cached.append("refinement")
     else:
         from ggpt.refine.api import refine
         from ggpt.refine.baseline import BaselineConfig
 
         t0 = time.perf_counter()
-        rec = refine(prior, sfm, method=method, checkpoint=checkpoint, colors=inputs.views.images,
-                     config=BaselineConfig(precision=True) if weighted else None)
-        meta = {"time_s": time.perf_counter() - t0}
+        if int(sfm.guidance_mask.sum()) < MIN_LINKED:
+            log.warning("grounding linked %d pixels to X_s (the views share no trusted matches): the result is the "
+                        "prior as it is, on its own cameras", int(sfm.guidance_mask.sum()))
+            rec = Reconstruction(prior.points, prior.conf, prior.cameras, inputs.views.images, method="prior")
+        else:
+            rec = refine(prior, sfm, method=method, checkpoint=checkpoint, colors=inputs.views.images,
+                         config=BaselineConfig(precision=True) if weighted else None)
+        meta = {"time_s": time.perf_counter() - t0, "method": rec.method}
         cache.save("refinement", key, C.reconstruction_arrays(rec), meta)
     timings["time_refine_s"] = meta["time_s"]
     bar.update()
 
     bar.set_description("outputs")
-    metrics = evaluate(inputs, prior, rec)
-    result = ReconstructResult(out, {}, inputs, prior, sfm, rec, timings, cached, np.asarray(coverage), metrics, rounds)
+    t0 = time.perf_counter()
+    metrics = evaluate(all_inputs, [u["index"] for u in unregistered], prior, sfm, rec)
+    result = ReconstructResult(out, {}, inputs, prior, sfm, rec, timings, cached, np.asarray(coverage), metrics, rounds,
+                               unregistered)
+    timings["time_metrics_s"] = time.perf_counter() - t0
     from ggpt.reconstruct.outputs import write_outputs
 
     t0 = time.perf_counter()
@@ -212,11 +246,23 @@ def reconstruct(input: str | Path, out: str | Path, config: ReconstructConfig | 
 
         result.paths["report"] = write_report(result, out / "report.html")
     bar.update()
-    bar.close()
     timings["time_total_s"] = time.perf_counter() - t_all
     log.info("reconstruct: %d views, %d X_s points, stages cached: %s; %.1f s", len(inputs.views), len(sfm.points),
              ", ".join(cached) or "none", timings["time_total_s"])
     return result
+
+
+def check_output(out: Path) -> None:
+    """OUT is a folder, or can become one, that this user may write (checked before anything is written)."""
+    if out.exists() and not out.is_dir():
+        raise ValidationError(f"--out {out}: is a file; expected a folder (new or from an earlier run)")
+    parent = out
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ValidationError(f"--out {out}: {parent} is a file, so no folder can be made under it")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValidationError(f"--out {out}: {parent} is not writable")
 
 
 def check_options(config: ReconstructConfig) -> tuple[str, str | Path | None]:
@@ -321,6 +367,25 @@ def run_prior(backend: str, path: Path | None, inputs: Inputs, config: Reconstru
     return prior
 
 
+def placed_views(inputs: Inputs, prior: Prior, backend: str) -> tuple[Inputs, Prior, list[dict]]:
+    """The inputs and prior of the views the prior placed, and a record of those it did not."""
+    missing = prior.unregistered()
+    if not missing:
+        return inputs, prior, []
+    n, names = len(prior), inputs.views.names
+    keep = [i for i in range(n) if i not in set(missing)]
+    left_out = ", ".join(names[i] for i in missing)
+    if len(keep) < 2:
+        raise ValidationError(f"--prior {backend}: the prior placed {len(keep)} of {n} views (not placed: {left_out}); "
+                              "a reconstruction needs at least 2 placed views (give --poses, or photos that overlap "
+                              "more)")
+    log.warning("the prior could not place %d of %d views; left out of the reconstruction: %s", len(missing), n,
+                left_out)
+    record = [{"index": i, "name": names[i], "file": inputs.files[i], "original_size": inputs.views.original_sizes[i]}
+              for i in missing]
+    return inputs.subset(keep), prior.subset(keep), record
+
+
 def sparse_matcher(config: ReconstructConfig) -> str:
     """The sparse matcher of the run: ``--matcher`` or the default (``ggpt.matching.learned``)."""
     from ggpt.matching.learned import DEFAULT_MATCHER, SPARSE_MATCHERS
@@ -351,14 +416,28 @@ def with_learned_matcher(cfg, matcher: str):
     return replace(cfg, learned_anchors=matcher, acceptance=replace(cfg.acceptance, evidence_matcher=matcher))
 
 
-def evaluate(inputs: Inputs, prior: Prior, rec: Reconstruction) -> dict | None:
-    """Metrics of the prior and of the refinement against ground truth, when the input has it."""
-    if inputs.gt is None:
-        return None
-    from ggpt.eval.metrics import evaluate_points
+def evaluate(inputs: Inputs, unregistered: list[int], prior: Prior, sfm: SfMResult, rec: Reconstruction) -> dict | None:
+    """Metrics of the prior, the refinement and X_s against ground truth, when the input has it.
 
-    return {"prior": evaluate_points(prior.points, inputs.gt, prior.cameras),
-            "refined": evaluate_points(rec.points, inputs.gt, rec.cameras)}
+    ``inputs`` are all the views; the ``unregistered`` ones (left out of ``prior``, ``sfm`` and ``rec``)
+    count as misses.
+    """
+    gt = inputs.gt
+    if gt is None:
+        return None
+    from ggpt.eval.metrics import evaluate_points, evaluate_sparse, expand_views, first_observations
+
+    n = len(gt.cameras)
+    placed = [i for i in range(n) if i not in set(unregistered)]
+    out = {}
+    for key, m in (("prior", prior), ("refined", rec)):
+        points, cameras, present = expand_views(m.points, m.cameras, placed, n)
+        out[key] = evaluate_points(points, gt, cameras, present=present)
+    if bool(gt.valid.any()):
+        view, pix = first_observations(sfm.obs_point, sfm.obs_view, sfm.obs_pixel, len(sfm.points))
+        view = torch.where(view >= 0, torch.tensor(placed)[view.clamp_min(0)], view)
+        out["sparse"] = evaluate_sparse(sfm.points, view, pix, gt)
+    return out
 
 
 def _file_hash(path) -> str | None:
@@ -372,15 +451,26 @@ def _file_hash(path) -> str | None:
     return str(p.resolve()) + ";" + ";".join(f"{f.name}:{f.stat().st_size}:{f.stat().st_mtime_ns}" for f in files)
 
 
-class _NoBar:
-    def set_description(self, _: str) -> None: ...
-    def update(self, _: int = 1) -> None: ...
-    def close(self) -> None: ...
+class _Progress:
+    """The stage being run (an interruption names it) and, when shown, a progress bar over the stages."""
 
+    def __init__(self, show: bool):
+        self.stage = "inputs"
+        self.bar = None
+        if show:
+            from tqdm.auto import tqdm
 
-def _bar(progress: bool):
-    if not progress:
-        return _NoBar()
-    from tqdm.auto import tqdm
+            self.bar = tqdm(total=len(STAGES) + 2, unit="stage", bar_format="{desc}: {n}/{total} stages [{elapsed}]")
 
-    return tqdm(total=len(STAGES) + 2, unit="stage", bar_format="{desc}: {n}/{total} stages [{elapsed}]")
+    def set_description(self, stage: str) -> None:
+        self.stage = stage
+        if self.bar is not None:
+            self.bar.set_description(stage)
+
+    def update(self) -> None:
+        if self.bar is not None:
+            self.bar.update()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
