@@ -1,9 +1,7 @@
 """Process-level runtime policy: how many torch threads a command may use.
 
-Measured on the 2-core development machine (issue 10): on an idle machine two torch threads ran a
-forward + backward of the tiny network 1.7x faster than one, but with a second process busy on the
-other core two threads ran about 3x slower than one (OpenMP threads spin and wait on each other).
-So a command never runs more threads than there are cores free for it: processes x threads <= cores,
+OpenMP threads that share a busy core spin and wait on each other (docs/decisions.md#torch-threads),
+so a command never runs more threads than there are cores free for it: processes x threads <= cores,
 and cores that other jobs keep busy (the 1-minute load average) are not counted as free. An explicit
 request (``--threads`` or ``OMP_NUM_THREADS``) is obeyed, with a warning when it oversubscribes.
 """

@@ -93,11 +93,9 @@ def robust_sim3(src: Tensor, dst: Tensor, max_error: float = 0.03, min_inlier_ra
     ``min_inlier_ratio`` 0.8. pycolmap caps the number of RANSAC trials by that assumed ratio
     (about 40 at 0.8), so where the true share of 3 cm inliers is far lower, as for a prior or a
     refined walk-through (20-25 %), one run rarely draws a clean sample and its local optimisation
-    ends in one of several models: the random seed alone moved one 16-view dev walk's refined
-    AUC@5 over 19.4-22.8 and a bench prior's over 6.8-13.0 (hololens-8 00067). So the estimate is
-    ``restarts`` such runs with seeds ``seed``, ``seed + 1``, ... and the one with the most inliers
-    (RANSAC's own score) is kept: with 8, four disjoint groups of seeds gave that walk 22.4-22.9
-    and two priors within 0.2-0.3. Falls back to plain Umeyama with a warning when
+    ends in one of several models. So the estimate is ``restarts`` such runs with seeds ``seed``,
+    ``seed + 1``, ... and the one with the most inliers (RANSAC's own score) is kept
+    (docs/decisions.md#alignment-restarts). Falls back to plain Umeyama with a warning when
     pycolmap finds no model. At most ``max_points`` random correspondences are used, for speed
     (about 0.5 s a run at 200,000).
     """

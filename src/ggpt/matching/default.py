@@ -46,15 +46,8 @@ class FlowMatcherConfig:
     gd_iterations: int = 16  # gradient-descent iterations of the inverse search per patch
     variational_iterations: int = 5  # variational refinement iterations per scale
     global_shift: bool = True  # step 2 (a global shift of the starting warp) before DIS
-    # step 2 by "phase" correlation (default) or by a coarse-to-fine "ncc" search (``ncc_shift``). Dev
-    # split, flows started from the prior and measured against the exact warps (neighbour pairs, DIS):
-    # "ncc" puts 6.9 -> 19.8 % within 2 px (ring-8 scene 0), 45.5 -> 54.1, 40.4 -> 54.0, 14.9 -> 22.0
-    # (scenes 1-3), indoor-8 scene 0 60.2 -> 63.5, object-8 scenes 0-1 11.5 -> 17.1 and 28.2 -> 29.7,
-    # at the same time per pair. It is not the default: every split's bench (``ggpt bench sfm
-    # --shift-search ncc``, docs/grounding.md) gained match coverage and most gained pose AUC@5 (ring-8
-    # 68.8 -> 74.5, hololens-8 75.4 -> 76.0), but with more matches BA ran on more smooth objects and
-    # six scenes ended more than 5 below their prior (object-4 twice, object-8, ring-4, realistic-4,
-    # hololens-4), object-4's mean 3.3 below it
+    # step 2 by "phase" correlation or a coarse-to-fine "ncc" search (``ncc_shift``); "ncc" matches more but
+    # lets BA run on smooth objects that then lose pose accuracy (docs/decisions.md#flow-start-shift)
     shift_search: str = "phase"
     min_shift_response: float = 0.05  # phase-correlation peak below which the shift is not trusted
     shift_range_px: int = 48  # "ncc": the largest shift searched (px, each axis)
@@ -182,7 +175,7 @@ def ncc_shift(gray_i: np.ndarray, gray_k: np.ndarray, warp: np.ndarray, max_shif
     """The global shift (in view k's pixels) that best aligns image k, looked up along ``warp``, with image i.
 
     The prior's camera error moves every pixel of view i's warp alike; at narrow fields of view
-    that is 30-100 px (dev ring-8), far beyond what a flow captures on smooth textures, and phase
+    can be 30-100 px, far beyond what a flow captures on smooth textures, and phase
     correlation of the whole warped image does not find it there (the silhouette and the shading
     dominate). This searches the shift directly: the NCC of band-passed images (structures of
     4-16 px) over view i's more textured half of the pixels that land inside view k, exhaustively

@@ -8,11 +8,10 @@ view keeps its ``partners`` best and the union of those choices is matched; sinc
 are rarely mutual a view ends with more than ``partners``. With ``degree="bounded"`` the pairs go
 in best first while both of their views have fewer than ``partners``, and views left short take
 their best remaining candidates, so most views end with exactly ``partners`` (at 16 views and
-k = 6, 98-108 ordered pairs against 108-134 for the union; ``MatchConfig.pair_degree`` has the
-measurements). Both directions of every chosen pair are matched, since the cycle check of i -> k
-needs k -> i. If the graph falls apart into pieces, the best pair between two pieces is added
-until it is connected or no overlapping pair is left (views that overlap nothing are reported by
-the SfM stage, as before).
+k = 6, 98-108 ordered pairs against 108-134 for the union). Both directions of every chosen pair
+are matched, since the cycle check of i -> k needs k -> i. If the graph falls apart into pieces,
+the best pair between two pieces is added until it is connected or no overlapping pair is left
+(views that overlap nothing are reported by the SfM stage, as before).
 
 Which partners: a match only becomes X_s where its rays meet at 3 degrees or more (the DLT
 filter), so the nearest views (short baselines: along an outdoor walk far facades meet at well
@@ -20,15 +19,9 @@ under a degree) overlap most but triangulate least. ``rank="coverage"`` picks a 
 greedily: each next partner is the candidate that makes the most of the view's sampled pixels
 *triangulable* (seen and depth-consistent in the partner, rays at least ``min_angle_deg`` apart)
 by a first or second partner (``cover_depth``); once no candidate adds any, the rest go by
-overlap. ``rank="overlap"`` (the default) takes the most-overlapping views. The dev split did not
-favour coverage: refined AUC@5 against all pairs, k = 6, on the first four dev walks (``--split
-long-dev``, 16 views) overlap +4.4 / +0.2 / -0.9 / -1.3 (mean +0.6), coverage +2.7 / -1.2 / -3.9
-/ +2.6 (mean +0.1, with 6-15 % more pairs); on dev outdoor-16 and indoor-16 scenes 0-1 overlap
--1.4 / -2.3 / -1.1 / +0.2, coverage -2.1 / -0.8 / -0.6 / -0.4. Wider partners triangulate more
-of what they match but match less, and X_s came out smaller (0.72 against 0.89 M points on dev
-walk indoor 0). Nor did a mix (4 or 5 partners by overlap, the rest by coverage): -1.3 and -1.1
-against all pairs over eight dev walks, overlap -1.3, with 5-10 % more pairs. Part of what the wide
-baselines give comes back without matching them: the DLT tracks chain one hop further
+overlap. ``rank="overlap"`` (the default) takes the most-overlapping views: wider partners
+triangulate more of what they match but match less (docs/decisions.md#pair-ranking). Part of what
+the wide baselines give comes back without matching them: the DLT tracks chain one hop further
 (``ggpt.sfm.pipeline._chain_beyond``).
 
 Cost: the score projects a pixel subsample (``stride``) of every view into every camera, about

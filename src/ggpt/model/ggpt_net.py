@@ -36,11 +36,8 @@ class GGPTConfig:
     pe_frequencies: int = 4  # "frequency of 4": bands 2^0 .. 2^3
     type_dim: int = 16  # e_type
     head_hidden: int = 256  # h_psi: 256-256-4
-    # x̂ = x + offset_scale δ: Adam moves every weight of the zero-initialised last layer by about
-    # lr a step whatever the gradient's size, so with offset_scale 1 the offsets grow to a tenth of
-    # a chunk within a hundred steps while the errors to correct are a hundredth (a residual on the
-    # classical baseline got 22 % worse by step 100 at lr 1e-4); a small scale keeps the steps in
-    # proportion. 1.0 is the paper's parameterisation (and that of the weights trained before it)
+    # x̂ = x + offset_scale δ; 1.0 is the paper's. A smaller scale keeps Adam's first steps on a
+    # zero-initialised head in proportion to small errors (docs/decisions.md#offset-scale)
     offset_scale: float = 1.0
 
     @property

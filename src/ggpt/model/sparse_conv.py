@@ -117,9 +117,8 @@ class _SubMConvFn(torch.autograd.Function):
     transient gathered rows are about (R, C) however dense the level is.
     """
 
-    # 4096, not 65536: with R below the floor every run's two transient buffers are MIN_RUN x C, and
-    # mid-sized buffers that come and go fragment glibc's heap (a 25k-point training step, quiet, 1 and
-    # 2 threads: peak RSS growth 19.7-21.9 KB a point at 65536, 16.1-18.5 at 4096, equally fast)
+    # 4096, not 65536: below the floor every run's two transient buffers are MIN_RUN x C, and mid-sized
+    # buffers that come and go fragment glibc's heap (docs/decisions.md#sparse-conv-run-floor)
     MIN_RUN = 1 << 12
 
     @staticmethod

@@ -35,9 +35,8 @@ import numpy as np
 class DensifyConfig:
     """Options of the sparse-to-dense interpolation (pixel sizes at width 518, scaled with the image).
 
-    sigma_r and guide_blur_px were chosen on the dev splits (indoor-8 scenes 1-5, realistic-8 scene 0,
-    the colmap prior's own SfM): mean point AUC@5 19.2 against 16.9 (sigma_r 0.08, blur 1), 17.5
-    (0.5, 1; hardly edge-aware) and 18.1 (0.2, 3); grid 1 scored the same as grid 2 at twice the time.
+    sigma_r, guide_blur_px and the grid were chosen on the dev splits
+    (docs/decisions.md#colmap-prior-densification).
     """
 
     sigma_s: float = 120.0  # spatial reach of the kernel (pixels)

@@ -18,8 +18,8 @@ Three steps, each vectorised over pixels (Python loops only over views and a few
    noise. With ``precision`` (off by default: see ``BaselineConfig``) the links are weighed by how well X_s is triangulated
    there against how good the prior is (``ErrorModel``): a link's variance grows as 1 / sin^2 of its
    rays' angle, the links' mean is precision-weighted and the share is scaled by p / (p + p_prior).
-   Narrow-angle links (far or seen by near views only) are often worse than a good prior (dev
-   indoor-8 with the pi3 prior: 4-9 cm median error at 3-8 deg against the prior's 1.7 cm).
+   Narrow-angle links (far or seen by near views only) are often worse than a good prior
+   (docs/decisions.md#baseline-narrow-angle-links).
 
 σ and the outlier floors scale with the scene radius R = 3 std(X_s) (see ``patches.scene_std``), so
 the refiner does not depend on the prior's unit.
@@ -30,9 +30,8 @@ random draw (``align.sample_linked``), and one view at a time: its linked pixels
 most ``max_field_links`` links and the field on the coarse grid, about 250 H W bytes (50 MB at
 518 x 388). The error model adds 4 N H W bytes (its per-pixel q; 16 more for the float64 sums
 while it is built) and a 200k-link sample. At 100 views of 518 x 388 with half the pixels
-linked: 0.32 + 0.08 + 0.05 GB, and 0.08 GB for the model (0.4 GB while it is built). (Before the
-streaming rewrite the alignment copied the linked pixels, 32 L, and the similarity made 24 N H W
-of temporaries.)
+linked: 0.32 + 0.08 + 0.05 GB, and 0.08 GB for the model (0.4 GB while it is built;
+docs/decisions.md#baseline-memory).
 """
 
 from __future__ import annotations
@@ -61,29 +60,17 @@ class BaselineConfig:
     per_view: bool = True  # step 2 on / off
     knn: int = 12  # links used per pixel by the residual field
     sigma_frac: float = 0.02  # σ of the field as a fraction of R = 3 std(X_s)
-    # λ: weight of the zero residual ("keep the aligned prior"). A larger λ trusts a few links less: on
-    # the dev split λ = 3 raised the mean AUC@5 (indoor-8 vggt 58.47 -> 59.76, pi3 67.43 -> 70.50,
-    # object-8 40.24 -> 40.60), but on outdoor-8, whose priors are far off and whose links are sparse
-    # in 3D against σ, it lost 1.6-8.6 on five of the six scenes measured (e.g. 42.2 -> 33.6): the
-    # right λ depends on the prior's error and the links' density, so one fixed value stays small
+    # λ: weight of the zero residual ("keep the aligned prior"); small, since the best λ depends on the
+    # prior's error and the links' density (docs/decisions.md#baseline-prior-weight)
     prior_weight: float = 0.05
     field: bool = True  # step 3 on / off
     query_stride: int = 2  # the field is evaluated every ``query_stride`` pixels, then upsampled (joint bilateral)
     max_field_links: int = 30_000  # links per view the field uses (a random subset beyond that, for speed)
-    # weigh the links by X_s's triangulation precision against the prior's (``ErrorModel``). Dev split, mean
-    # AUC@5 (cached SfM X_s) without -> with it: indoor-8 vggt 58.47 -> 61.52, pi3 67.43 -> 72.83 (all 8
-    # scenes above the prior, 7 before), object-8 40.24 -> 41.58, hololens-8 29.57 -> 31.60, dev16
-    # outdoor-8 (16 scenes) 22.43 -> 22.70; worst scene -1.9 (outdoor), -0.9 elsewhere. Not the default:
-    # on the evaluation splits (``ggpt bench refine --baseline-precision``, docs/refinement.md) it gained on indoor-8
-    # (vggt +3.5, pi3 +5.2, mapanything +5.5), hololens-8 (+2.5) and object-8 (+0.2) but lost 0.9 on
-    # outdoor-8 (one scene -4.7), where the prior's error dwarfs X_s's and the fit reads the prior's
-    # own variation with q as X_s's
+    # weigh the links by X_s's triangulation precision against the prior's (``ErrorModel``); off: it loses
+    # outdoors, where the prior's error dwarfs X_s's (docs/decisions.md#baseline-precision-weighting)
     precision: bool = False
-    # alpha <= (cap x the median reprojection error)^2 (``error_model``). Dev, as above, cap 0.5 / 0.75 /
-    # 1.0 / none: indoor vggt 60.78 / 61.52 / 61.64 / 61.06, pi3 71.25 / 72.83 / 73.35 / 73.29, object
-    # 42.07 / 41.52 / 41.60 / 41.61, hololens 30.97 / 31.60 / 31.99 / 32.39, outdoor 23.17 / 22.70 /
-    # 22.42 / 21.42 with its worst scene -0.6 / -1.9 / -3.4 / -11.2 against the unweighted field (before
-    # ``fit_error_model`` bounded a zero beta, which changed dev object-8 scenes 0 and 4 alone)
+    # alpha <= (cap x the median reprojection error)^2 (``error_model``); the cap bounds the worst
+    # outdoor scene's loss (docs/decisions.md#baseline-precision-cap)
     precision_cap: float = 0.75
 
 
@@ -317,8 +304,8 @@ def fit_error_model(res: Tensor, q: Tensor, bins: int = 10, max_links: int = 200
     the prior's error is below what the bins resolve, and beta is its bound, the variance of the
     best-triangulated bin (the disagreement there is the prior's error and X_s's together; zero where
     that is under ``RESOLUTION``, float32 rounding, and nothing tells the two apart): the prior
-    then counts as better than X_s's best links, not as worthless (dev: object-8 scenes 0 and 4 13.73 ->
-    13.73 and 13.98 -> 14.43 AUC@5 against the unweighted field the model used to fall back to).
+    then counts as better than X_s's best links, not as worthless
+    (docs/decisions.md#baseline-error-model-floor).
     """
     from scipy.optimize import nnls
 

@@ -9,7 +9,7 @@ Two CPU economies, off by default (the paper's setting): ``dense_stride`` s > 1 
 s-th pixel in x and y through the network and gives the others the displacement of their grid
 neighbours (bilinear in the image times a 3D proximity weight, so it does not cross depth edges);
 ``max_guidance`` sends a random subset of X_s. ``ggpt bench refine`` runs with s = 6 and 30k (about 130k network
-points for 8 views of 518x388, 16 s with the tiny model on this 2-core machine).
+points for 8 views of 518x388; docs/decisions.md#bench-refine-economies).
 
 Memory, beyond the inputs, for N views of H x W, P = N H W / s^2 network pixels and M' guidance
 points: the output, 16 N H W bytes (points, written into the aligned prior at s = 1, and ``conf``),

@@ -48,9 +48,8 @@ TIME_KEYS = ("time_prior_s", "time_matching_s", "time_sfm_s", "time_ba_s", "time
              "time_refine_s", "time_outputs_s", "time_total_s")
 MEM_KEYS = ("peak_mem_gb",) + tuple(f"peak_mem_{s}_gb" for s in STAGES)
 SCORE_KEYS = ("pose_auc5_prior", "pose_auc5_ba", "auc5_prior", "auc5_refined")
-# the largest camera-centre error after a similarity of the centres, in the ground truth's metres
-# (n/a under 3 views): pose AUC@5 reads angles only, and a walk's cameras can bend by centimetres
-# at the same pose AUC (dev and evaluation walks: docs/many-views.md)
+# the largest camera-centre error after a similarity of the centres, in metres (n/a under 3 views): pose
+# AUC@5 reads angles only, and a walk's cameras can bend by centimetres at the same AUC (docs/many-views.md)
 CENTRE_KEYS = ("centre_err_prior_m", "centre_err_ba_m")
 ROW_KEYS = ("family", "views", "pairs", "all_pairs", *TIME_KEYS, *MEM_KEYS, *SCORE_KEYS, *CENTRE_KEYS, "grounding_rounds",
             "ba_decision", "refine", "error")

@@ -3,23 +3,14 @@
 Cameras and anchor points are refined jointly under a Cauchy loss on the pixel reprojection
 error; only the cameras go on to the next stage. The gauge is fixed by three of the anchor
 points (COLMAP's THREE_POINTS), so the result stays in the prior's frame, next to the cameras
-of views left out of BA (see the end of this paragraph). Fixing it by two cameras instead (TWO_CAMS_FROM_WORLD: one pose and
-one translation coordinate of a second) left the scale weakly fixed when that coordinate is
-small: on the embedded sample the solve became ill-conditioned (Eigen Cholesky failures),
-depended on the thread count, and collapsed (1.7 deg / 18 cm camera error, 861 points kept by
-the DLT filters); with THREE_POINTS the same problem gives 0.24 deg / 4 mm for any thread count.
-But three fixed prior points are themselves inexact and bias the result (0.07 deg on the exact
-box room with 5 cm point noise), so a second pass from there with TWO_CAMS_FROM_WORLD, now
-well-conditioned near the optimum, finishes the solve (``BAConfig.gauges``). The three points
-move the frame a little; a similarity then puts the first adjusted camera back on its prior
-pose, with the prior's length of its widest baseline.
+of views left out of BA; a second pass with TWO_CAMS_FROM_WORLD, well-conditioned near the optimum,
+removes the bias of the three inexact points (``BAConfig.gauges``; docs/decisions.md#ba-gauge). The
+three points move the frame a little; a similarity then puts the first adjusted camera back on its
+prior pose, with the prior's length of its widest baseline.
 
 The Cauchy scale is in pixels: COLMAP's residuals are pixel reprojection errors, and Ceres'
-CauchyLoss(a) = a² log(1 + r²/a²) down-weights residuals beyond a. With a = 1 px (the default)
-the BA on 8 synthetic views (0.5 px noise, 1° / 5 cm start) converges in 12 iterations to 0.02°
-relative rotation error, with or without 10 % gross outliers; a = 0.1 px (the official code's
-number, which only makes sense in another unit, e.g. normalised coordinates) treats most inliers
-as outliers, runs into the 100-iteration limit (7x the time) and ends 3x less accurate.
+CauchyLoss(a) = a² log(1 + r²/a²) down-weights residuals beyond a; a = 1 px
+(docs/decisions.md#ba-cauchy-scale).
 
 pycolmap 3.12 and 4.x differ in two places, handled by the shims below: the Ceres options
 (loss, solver) moved from ``BundleAdjustmentOptions`` to ``BundleAdjustmentOptions.ceres``, and
@@ -58,13 +49,12 @@ class BAConfig:
     shared_camera: bool = True  # one intrinsics for all views (False: one camera per view)
     refine_focal: bool = True  # whether the focal is observable is the SfM stage's call (``ggpt.sfm.pipeline.focal_is_free``)
     refine_principal_point: bool = False
-    # with refine_focal: relative std of a Gaussian prior on each camera's focal at its starting value
-    # (0: none, the focal as free as the tracks make it); the SfM stage sets it where the tracked
-    # surface is too shallow to observe the focal (``SfMConfig.shallow_focal_prior``)
+    # with refine_focal: relative std of a Gaussian prior on each focal at its start (0: none); the SfM
+    # stage sets it where the surface is too shallow to observe the focal (``SfMConfig.shallow_focal_prior``)
     focal_prior: float = 0.0
     loss_scale_px: float = 1.0  # Cauchy scale of L_r, in pixels of reprojection error (module docstring)
-    # DESIGN: 1e-6 instead of Ceres' default took 16 s -> 3 s; 1e-4 (two passes) took 4.6 s -> 0.7 s
-    # on the sample and 1.6 s -> 0.4 s on indoor-4/0003 with the same pose AUC and camera errors
+    # looser than Ceres' default: several times faster at the same pose AUC and camera errors
+    # (docs/decisions.md#ba-function-tolerance)
     function_tolerance: float = 1e-4
     max_iterations: int = 100
     min_tracks: int = 32  # fewer tracks than this: BA is not attempted

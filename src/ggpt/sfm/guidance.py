@@ -8,7 +8,7 @@ every view, about 64 MB) and each block is added to the per-pixel sums at once, 
 inputs ``guidance_maps`` holds 17 N H W bytes (float32 sums (N H W, 3) that become the guidance
 in place, float32 counts, the bool mask) plus a block: about 40 bytes per observation of the
 block's points and the 64 MB GEMM. At 100 views of 518 x 388 that is 0.34 GB plus the block,
-whatever the number K of observations (before: about 60 K bytes, 1.4 GB for 23 M observations).
+whatever the number K of observations (docs/decisions.md#guidance-memory).
 Unsorted observations (not what ``run_sfm`` returns) take the K-sized path of ``link_pixels``.
 """
 

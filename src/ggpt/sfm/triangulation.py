@@ -38,10 +38,8 @@ class DLTConfig:
     min_angle_deg: float = 3.0  # drop points whose largest pairwise triangulation angle is below this
     max_epipolar_px: float = 4.0  # drop tracks with an observation this far from the anchor's epipolar line
     chunk_size: int = 1 << 13  # tracks per batch (bounds memory and stays in cache; see triangulate_dlt)
-    # with pair selection an anchor view's tracks also reach its partners' partners (chained hops,
-    # each one more ring of views, proposals agreeing to chain_agree_px), for the wider baselines the
-    # selection left out; 0 turns it off. Two hops on seven dev walks (--split long-dev, 16 views):
-    # refined AUC@5 -0.3 to +1.5, mean +0.25, DLT 0-8 s slower
+    # with pair selection an anchor's tracks also reach its partners' partners (hops agreeing to
+    # chain_agree_px), for the wider baselines selection left out; 0: off (docs/decisions.md#chained-tracks)
     chain_hops: int = 1
     chain_agree_px: float = 1.5
 
@@ -84,8 +82,8 @@ def triangulate_dlt(tracks: Tensor, visible: Tensor, proj: Tensor, chunk_size: i
         tracks: (M, N, 2) pixel observations of M tracks in N views.
         visible: (M, N) bool, which observations exist.
         proj: (N, 3, 4) projection matrices K @ [R | t].
-        chunk_size: tracks per batch (8192 keeps the (4N, B) work arrays in cache: 0.26 µs a point on
-            188k tracks here, against 0.47-0.88 µs with 262k-track batches).
+        chunk_size: tracks per batch (8192 keeps the (4N, B) work arrays in cache;
+            docs/decisions.md#dlt-chunk-size).
         dtype: precision of the solve. float32 (default) is accurate to ~1e-6 of the scene size for
             rays >= 1 degree apart and returns NaN below about 1 degree (points the angle filter drops
             anyway); use float64 for narrower baselines. The result has the dtype of ``tracks``.

@@ -35,9 +35,8 @@ VIEW_COUNTS = (4, 8, 16)
 BENCH_FAMILIES = ("indoor", "outdoor", "object")
 EXTRA_FAMILIES = ("ring", "realistic")  # evaluation splits of their own, without hololens windows
 METRICS = ("auc5", "auc10", "pose_auc5")
-# how the priors' scores were measured; a finished sequence scored otherwise is scored again from its written
-# prior files (nothing re-rendered or re-simulated). 2: the point alignment keeps the best of several LO-RANSAC
-# runs (``ggpt.geometry.align.RESTARTS``; 1 was a single run, whose seed moved a prior's AUC@5 by up to 6 points)
+# how the priors' scores were measured; a sequence scored otherwise is scored again from its prior files.
+# 2: the alignment keeps the best of ``align.RESTARTS`` LO-RANSAC runs (1: one run; docs/decisions.md#scores-version)
 SCORES_VERSION = 2
 STREAMS = ("bench", "dev")  # seed streams: the evaluation splits, and a disjoint one to tune on
 LONG = "long"  # the walk-through split (its own seed stream)
