@@ -30,19 +30,11 @@ class GroundingConfig:
 
     max_rounds: int = 2
     rematch_px: float = 2.0  # held-out error of the starting cameras above which matching starts again ...
-    # ... when at most this share (percent) of the pixels got X_s. Dev split: on indoor-8 scenes 0-2
-    # (first-round coverage 22-64 %) the second round's BA was rejected as no better and the round
-    # only added coverage (37.6 -> 45.1 %, 22.3 -> 32.8 %) for 41-54 s more matching; on ring-8 scene 1
-    # (7 %) it lifted coverage to 35 % and pose AUC@5 from 73 to 91
+    # ... when at most this share (percent) of the pixels got X_s: with more, a second round added coverage, not
+    # better cameras (docs/decisions.md#second-grounding-round)
     rematch_max_coverage: float = 15.0
-    # a later round's BA, on denser matches from a better start, is a second measurement of the same
-    # cameras: when the acceptance test rejects it for one of these checks (it turned beyond the trust
-    # region, changed the focal, made a view's held-out error grow or was vetoed by SIFT), not merely
-    # for gaining nothing, the rounds disagree and the prior's cameras are kept. Dev split (NCC start): object-8
-    # scene 0 (round 1 accepted at a 5.75 deg turn, pose AUC@5 67 -> 49; round 2 turned 6.2 deg) keeps
-    # its prior; on every good two-round dev scene (ring-8 1-2, object-8 1, 3, 6, 7) round 2 was
-    # accepted or gained nothing. (Found while reading why bench object-8 scenes 1 and 6 lost 26 and
-    # 18 points, round 2 turning 6.8 / 5.5 deg; checked on dev, no constant in it.)
+    # a later round rejected for one of these checks contradicts the earlier one: the prior's cameras are kept
+    # (docs/decisions.md#contradicting-rounds)
     contradicting_checks: tuple[str, ...] = ("trust_region", "focal", "view_error", "sparse_veto")
 
 
@@ -79,8 +71,8 @@ def ground(views: Views, prior: Prior, match: MatchConfig | None = None, sfm: Sf
     matching starts again from the prior refined under that X_s (``grounded_start``). A round whose BA is
     not accepted ends the loop and keeps its starting (the last accepted) cameras, with its own
     matches and X_s, which started closer than the round before. A round whose X_s already covers
-    more than ``rematch_max_coverage`` percent of the pixels is the last: on the dev split another
-    round then added some coverage but no better cameras, at the full matching cost. A later
+    more than ``rematch_max_coverage`` percent of the pixels is the last (another round would add
+    coverage, not better cameras, at the full matching cost). A later
     round's BA is held to the trust region around the prior's cameras, not around its start.
 
     Memory (bytes) for N views of H x W pixels, P matched ordered pairs (about 1.2 k N with k
@@ -152,8 +144,8 @@ def grounded_start(prior: Prior, sfm: SfMResult) -> Prior:
     """The next round's start: the prior refined under X_s by the classical baseline, on BA's cameras.
 
     Putting the prior's depth maps on BA's cameras is not enough: at wide baselines and narrow
-    fields of view the prior's depth errors alone move the warps by 4-19 px (dev ring-8 scene 1;
-    9-48 px with the prior's cameras); the baseline refinement under X_s brings them to 1-2 px.
+    fields of view the prior's depth errors alone move the warps by several pixels; the baseline
+    refinement under X_s brings them to 1-2 px (docs/decisions.md#grounded-start).
     """
     # the unweighted field, as measured for the grounding table: the start follows X_s all the way
     rec = refine(prior, sfm, method="baseline", config=BaselineConfig(precision=False))

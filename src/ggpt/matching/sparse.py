@@ -127,7 +127,7 @@ def consistent_matches(fa: Features, fb: Features, config: SparseConfig = Sparse
     pa, pb = fa.keypoints[pairs[:, 0]], fb.keypoints[pairs[:, 1]]
     try:
         F, mask = cv2.findFundamentalMat(pa, pb, cv2.USAC_MAGSAC, config.ransac_px, 0.999, 10000)
-    except cv2.error as exc:  # MAGSAC asserts on degenerate samples (dev ring-8 scene 2: all matches on one plane)
+    except cv2.error as exc:  # MAGSAC asserts on degenerate samples (all matches on one plane)
         log.debug("fundamental matrix failed (%d matches): %s", len(pa), str(exc).strip().splitlines()[-1])
         return empty, empty
     if F is None or mask is None:

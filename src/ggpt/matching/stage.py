@@ -35,37 +35,21 @@ class MatchConfig:
     exp(-E^2 / 2 sigma^2), E the cycle error, with sigma = ``cycle_sigma_px`` where a path through
     a third view confirms the match to ``support_px`` and ``cycle_sigma_alone_px`` where none does
     (with two views there is no third view, and ``cycle_sigma_pair_px`` applies everywhere). The
-    sigmas and the matchers' ``certainty_power`` were chosen on the ``dev`` synthetic split (``ggpt
-    synth benchmark --split dev``: 91.2 % precision at 35.9 % coverage with 8 views; 86.9 / 31.1 for
-    pairs of its views, against 82.1 / 40.4 with sigma 0.9), never on the evaluation splits.
+    sigmas and the matchers' ``certainty_power`` were chosen on the ``dev`` split
+    (docs/decisions.md#cycle-sigmas).
     """
 
     matcher: str = "default"
     second: str | None = None
     min_overlap: float = 0.05  # pairs where fewer of view i's prior points land in view k are skipped
     pairs: str = "auto"  # "auto": each view to its ``partners`` best views by prior co-visibility; "all"
-    # k of "auto"; with N <= max(k + 1, all_pairs_up_to) views "auto" matches every pair. Measured with the union
-    # rule (``pair_degree`` below) at 16 views against all pairs (refined AUC@5 difference; matching time as a
-    # share of all pairs'). Dev split: six outdoor and two indoor walks (``--split long-dev``) and dev indoor-16 /
-    # outdoor-16 scenes 0-1: k 6 mean -1.60 (+1.8 .. -4.2) at 0.46-0.61 of the time, k 5 mean -1.28 (+1.0 .. -4.2)
-    # at 0.36-0.50; pose AUC@5 after BA within 0.5 for both (on the walks one scene's refined AUC@5 moves by 2-4
-    # points with any change of the pair set; two DLT hops instead of one: -2.9 to +0.5). k 5 is not the default
-    # because of the object rings: bench object-16 pose AUC@5 after BA 75.8 with k 5 against 79.9 with k 6 (prior
-    # 75.6; one scene 65.8 -> 39.7 by a sparse-confirmed 8.7 deg turn; BA on smooth objects is chaotic in the pair
-    # set, k 6 itself loses 20 on another scene), and elsewhere hololens-16 73.4 / 74.0, ring-16 74.3 / 72.9,
-    # realistic-16 83.7 / 84.2. Before the chained DLT tracks: dev indoor-16 scene 0 all 62.5, k 8 61.9, k 6 61.5
+    # k of "auto" (N <= max(k + 1, all_pairs_up_to) matches every pair): 6 holds the object rings that 5 loses
+    # (docs/decisions.md#pair-partners)
     partners: int = 6
     all_pairs_up_to: int = 8
     pair_rank: str = "overlap"  # partners by "overlap" or by triangulable "coverage" (ggpt.matching.pairs)
-    # the "union" of every view's k choices or degree-"bounded" pairs (ggpt.matching.pairs). Dev split at 16
-    # views (12 walks of --split long-dev, dev indoor-16 / outdoor-16 scenes 0-1), against all pairs: bounded
-    # k 6 refined AUC@5 -0.84 on average (-4.0 .. +2.8), pose AUC@5 -0.05, 98-108 pairs, matching 0.37-0.58
-    # of the time (mean 0.46); bounded k 5 -1.77 (-5.9 .. +1.6) at 0.30-0.49; the union with k 6 on 14 of
-    # those scenes -1.44 (-4.2 .. +1.8) with 108-130 pairs at 0.46-0.61. Bounded is not the default: on the
-    # evaluation splits it lost what it saved (16 bench 16-view scenes: refined -0.45 against all pairs, the
-    # union +0.10; the 16-view walks -4.70 / -2.29, the union -0.90 / -3.13; bench sfm pose AUC@5 after BA
-    # object-16 76.0 against 79.9, one scene -36.5 by a sparse-confirmed 8.1 deg turn; indoor-16 93.1 / 93.7,
-    # hololens-16 75.1 / 74.0, ring-16 74.7 / 72.9), for 0.37-0.45 of the all-pairs matching time (union 0.47-0.57)
+    # the "union" of every view's k choices, or degree-"bounded" pairs: bounded lost on the evaluation splits what
+    # it saved in time (docs/decisions.md#pair-degree)
     pair_degree: str = "union"
     cover_depth: int = 2
     workers: int = 0  # pairs matched at once on threads; 0: torch's thread count (set by the command)

@@ -237,12 +237,9 @@ def _colmap_params(K: np.ndarray) -> list[float]:
 def _extract(db_path: Path, image_dir: Path, views, K: np.ndarray | None, cfg: ColmapConfig) -> None:
     """Images and cameras into a new database (pycolmap), SIFT features from ``ggpt.matching.sparse``.
 
-    OpenCV's SIFT at ``contrastThreshold`` 0.02 matches COLMAP's default peak threshold (0.02 / 3
-    octave layers = 0.0067) and cost about a fifth of COLMAP's CPU SIFT time (hololens-8 window
-    00000: 1.4 s against 6.3 s of CPU for 8 views) at the same registration and pose AUC; the
-    default 0.01 keeps more keypoints on weakly textured views (on the dev splits, with
-    ``init_min_num_inliers`` 30 and ``abs_pose_min_num_inliers`` 15, 49 of 64 views registered
-    against 46, and one scene more got a model).
+    OpenCV's SIFT costs a fifth of COLMAP's CPU SIFT at the same registration; ``sift_contrast``
+    0.01 keeps more keypoints on weakly textured views (docs/decisions.md#colmap-sift). A learned
+    ``features`` matcher writes its keypoints only: its matches go in by ``_match_learned``.
     """
     import pycolmap
 
@@ -338,10 +335,9 @@ def _match_learned(db_path: Path, tmp: Path, views, cfg: ColmapConfig) -> None:
 def _map(db_path: Path, image_dir: Path, tmp: Path, n: int, K: np.ndarray | None, cfg: ColmapConfig):
     """The model with the most registered views; among equals, the one that more verified matches agree with.
 
-    ``mapper="auto"`` runs global and incremental SfM. Both can register every view with wrong
-    cameras and a low reprojection error (hololens-8 window 00000: incremental pose AUC@5 0, global
-    54; window 00084: incremental 38, global 4), so their own cost cannot choose; the verified
-    two-view matches of all pairs, triangulated or not, can: ``epipolar_support``.
+    ``mapper="auto"`` runs global and incremental SfM. Either can register every view with wrong
+    cameras at a low reprojection error, so their own cost cannot choose; the verified two-view
+    matches of all pairs, triangulated or not, can: ``epipolar_support`` (docs/decisions.md#colmap-mapper).
     """
     import pycolmap
 

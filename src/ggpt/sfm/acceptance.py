@@ -39,40 +39,21 @@ class AcceptanceConfig:
     """When BA's cameras replace the prior's."""
 
     min_tracks: int = 20  # held-out tracks needed to judge at all (fewer: BA is not accepted)
-    # a trust region around the prior: held-out tracks come from the same matcher, and with two-view
-    # tracks a coherent matching bias fits a wrong geometry as well as the right one (dev object-8
-    # scene 0 at half width: held-out error 2.64 -> 0.30 px while BA moved a relative rotation by 11.6
-    # deg and the focal by 21 %, pose AUC@5 67 -> 16). On the dev split every BA that made the cameras
-    # better turned relative rotations by at most 3.9 deg (indoor-8, outdoor-8, hololens-8, ring-8,
-    # object-8/16: 1.2 - 3.9), the ones that made them worse on smooth objects by 7.2 - 9.9 deg
-    # (object-8 scene 3: 8.6 deg, pose AUC@5 74 -> 26 at a held-out error of 0.33 px). With the
-    # NCC-shifted starting warps (``FlowMatcherConfig.shift_search = "ncc"``) the matcher captures
-    # more on objects, and one wrong turn came under 6 deg: dev object-8 scene 0, 5.75 deg at a held-out error
-    # of 0.309 px (the true cameras give 0.301), pose AUC@5 67 -> 49; its second round turned 6.2 deg,
-    # and ``GroundingConfig.contradicting_checks`` keeps the prior there. A 4.5 deg region was tried:
-    # the dev split cannot tell it from 6 once that rule is in, and it rejected 5.2-5.7 deg turns on
-    # bench ring-8 and realistic-8 scenes, so 6 stays
+    # a trust region around the prior: held-out tracks share the dense matcher's bias, which can fit a wrong
+    # geometry as well as the right one (docs/decisions.md#trust-region)
     max_rotation_change_deg: float = 6.0  # largest change of any relative rotation without sparse evidence
-    # ... where the tracked surface has depth relief (``ggpt.sfm.pipeline.depth_relief`` at least
-    # ``SfMConfig.deep_min_relief``): every wrong turn of 5.7-10 deg on the dev split was on a shallow,
-    # smooth object, where rotation, distance and focal trade; with relief BA is well posed and a
-    # prior more than 6 deg off must be allowed to turn (the long outdoor walk at 16 views, every
-    # pair matched: a 6.1 deg turn of a view with no SIFT match to confirm it, held-out error
-    # 10.7 -> 0.38 px, was rejected and the prior's cameras kept, pose AUC@5 49.8)
+    # ... where the tracked surface has depth relief BA is well posed, and a prior more than 6 deg off must be
+    # allowed to turn (docs/decisions.md#trust-region-on-deep-surfaces)
     max_rotation_change_deep_deg: float = 10.0
     max_focal_change: float = 0.10  # largest relative change of a focal length
-    # beyond max_rotation_change_deg, up to this, a move is accepted when independent sparse matches
-    # confirm it (``confirm_move``): for every view of a pair that turned that far, at least
-    # confirm_min_matches SIFT matches to the other views whose median epipolar distance falls by
-    # confirm_gain under BA's cameras or is at most confirm_px (SIFT's own precision is ~0.3-0.6 px:
-    # dev indoor-8 scene 2 under the true cameras; 3-21 px under its prior's)
+    # beyond max_rotation_change_deg, up to this, a move needs independent sparse matches in every view of a
+    # pair that turned that far: their epipolar distance must fall (docs/decisions.md#confirmed-turns)
     confirmed_rotation_change_deg: float = 30.0
     confirm_min_matches: int = 30
     confirm_gain: float = 0.25
     confirm_px: float = 1.0
-    # held-out tracks share the dense matcher's biases (on a smooth object they fitted cameras 60 deg
-    # off at 0.26 px), so the sparse matches have the last word: no view with confirm_min_matches of
-    # them may see their median epipolar distance grow beyond veto_ratio x the prior's + veto_slack_px
+    # the sparse matches have the last word: no view with confirm_min_matches of them may see their median
+    # epipolar distance grow beyond veto_ratio x the prior's + veto_slack_px (docs/decisions.md#sparse-veto)
     veto_by_sparse: bool = True
     veto_ratio: float = 1.25
     veto_slack_px: float = 0.25
@@ -293,8 +274,7 @@ def accept_ba(tracks: Tracks, prior: Cameras, adjusted: Cameras, views: list[int
         origin: the cameras the trust region is measured from (default ``prior``): a later
             grounding round starts from the last accepted cameras, but how far the result may be
             from the feed-forward prediction without sparse evidence is a bound on the whole way,
-            not on each round's step (bench object-16 scene 0006: two steps of under 6 deg ended
-            7.4 deg off, pose AUC@5 79.8 -> 35.7).
+            not on each round's step (two steps of under 6 deg can end beyond it).
         held: views BA kept at their prior poses (``confirm_move``).
         evidence: independent sparse matches, computed only when BA turned a relative rotation
             beyond the trust region (without it, such a move is rejected) or passed the held-out

@@ -40,41 +40,23 @@ class SfMConfig:
     heldout_per_view: int = 256  # trusted non-anchor pixels per view held out of BA to judge it by
     min_view_observations: int = 50  # a view with fewer multi-view BA observations keeps its prior pose ...
     min_view_cells: int = 4  # ... or with observations in fewer cells of a 4 x 4 grid
-    # at scale one misplaced view should not cost the others BA: when the acceptance test blames
-    # particular views, BA runs again with those held at the prior's poses (at most ``ba_retries``
-    # times, at most ``max_held_back`` of the views, only with >= ``retry_min_views`` views)
+    # with many views, views the acceptance test blames are held at the prior's poses and BA runs again (at most
+    # ba_retries times, max_held_back of the views, from retry_min_views on): one bad view should not cost all
     ba_retries: int = 2
     retry_min_views: int = 12
     max_held_back: float = 0.25
-    # a tracked surface with at least this depth relief makes BA well posed: its focal length is
-    # refined and its trust region is AcceptanceConfig.max_rotation_change_deep_deg. On a shallow
-    # surface (a smooth object on a plain background) the focal trades with rotations and distances, and held-out
-    # tracks cannot tell (dev object-16 scene 0: 0.357 px free, 0.358 px fixed, pose AUC@5 62.2
-    # free, 76.2 fixed; prior 68.5); relief = median over views of (q90 - q10) / q50 of the
-    # anchors' prior depths in their own view. Dev: object-8 0.08-0.31, indoor-8 0.45-0.74,
-    # hololens-8 0.95-1.31, outdoor-8 1.78; with the focal fixed hololens-4 window 00052 ended at
-    # 1.6 deg instead of 0.85 at the same held-out error, so the gate is the relief, not that error
+    # with this depth relief ((q90 - q10) / q50 of the anchors' depths) BA is well posed: the focal is refined
+    # and the trust region is wider; on shallow smooth objects the focal trades with pose
+    # (docs/decisions.md#depth-relief-gate)
     deep_min_relief: float = 0.4
-    # ... and only at fields of view at least this wide: at narrow ones the focal trades with the
-    # distance to the scene and BA drifts along that valley (module docstring of ggpt.sfm.acceptance)
+    # ... and only at fields of view at least this wide: narrower, the focal trades with the distance to the
+    # scene (docs/decisions.md#narrow-field-of-view)
     focal_min_fov_deg: float = 40.0
-    # where only the relief keeps the focal from being refined (the field of view is wide enough and
-    # the caller did not fix it), BA may refine it under a Gaussian prior of this relative std at the
-    # prior's focal (0: fixed). Not the default. On the dev split (hololens-8's seven windows and
-    # object-8's eight scenes, pose AUC@5 after the stage; dev ring-8 scene 1 95.7 either way; every
-    # other dev scene has relief >= 0.4 or a narrow field of view; prior 31.5 / 72.3): fixed 60.4 /
-    # 75.0, 0.02 64.1 / 73.6, 0.005 64.0 / 77.1 with every scene at or above the fixed focal's
-    # (hololens 00058, relief 0.18, 34.3 -> 59.3, its focal 3 % under the prior's). On the evaluation
-    # splits with 0.005 (docs/grounding.md) the real windows gain (hololens-4 57.9 -> 60.0, hololens-8
-    # 75.5 -> 77.1, hololens-16 74.0 -> 75.5)
-    # and the synthetic shallow ones lose (object-4 72.5 -> 68.3, object-16 79.9 -> 78.8, object-8
-    # 75.4 -> 74.6, indoor-4 78.3 -> 77.1): where free, the real windows' focal ends 2-3 % under
-    # their stated one, while a synthetic prior's focal is already as good as shallow tracks can say
+    # where only the relief fixes the focal, refine it under a Gaussian prior of this relative std (0: fixed);
+    # off: real windows gain, synthetic shallow splits lose (docs/decisions.md#shallow-focal-prior)
     shallow_focal_prior: float = 0.0
-    # the sparse evidence (SIFT) that BA's acceptance test reads is matched on every pair of views up
-    # to this many views (about 15 ms a pair here), beyond it on the dense matcher's pairs only: a
-    # view the pair selection gave few partners may still have sparse matches to others (dev
-    # object-16 scene 1: the view BA turned away had them only outside its selected pairs)
+    # the acceptance test's sparse evidence covers every pair up to this many views, beyond it the matched pairs:
+    # a view with few selected partners may have sparse matches elsewhere (docs/decisions.md#evidence-pairs)
     evidence_all_pairs_up_to: int = 32
     learned_anchors: str | None = None  # learned matcher whose multi-view tracks join BA's anchors (None: off)
     learned_heldout_every: int = 5  # every k-th learned track is held out: the acceptance test's evidence
@@ -329,8 +311,7 @@ def _chain_beyond(tr: Tracks, local: list[int], matches: Matches, mask: Tensor, 
     and it was not (``chain_tracks``).
 
     Pair selection leaves out most wide baselines, and those are where far surfaces meet the 3 deg
-    angle filter; the hop brings them back without matching more pairs. Dev walks (``--split
-    long-dev``, 16 views, 6 partners): refined AUC@5 +0.6 on average over eight walks (-1.1 to +1.4).
+    angle filter; the hop brings them back without matching more pairs (docs/decisions.md#chained-tracks).
     """
     extra = sorted({k for j in local[1:] for k in matches.outgoing(j)[0]} - set(local))
     if not extra:
