@@ -271,6 +271,9 @@ def test_a_folded_view_contradicts_its_pairs(sample, tmp_path):
     finally:
         db.close()
     assert bad and all(image.image_id in pair for pair in bad)
+    again, dropped = colmap._drop_contradictions(rec, db_path, tmp_path / "images", tmp_path, 4, None, cfg)
+    assert dropped and all("000002.png" in pair for pair in dropped)
+    assert again is not rec and again.num_reg_images() == 4  # mapped again without the dropped pairs
 
 
 def test_colmap_marks_a_view_without_matches_as_not_placed(sample, caplog):

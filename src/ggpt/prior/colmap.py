@@ -384,6 +384,7 @@ def _drop_contradictions(rec, db_path: Path, image_dir: Path, tmp: Path, n: int,
         db.close()
     log.info("prior colmap: %d verified pair(s) contradict the model (%s); mapping again without them", len(bad),
              ", ".join(f"{a}-{b}" for a, b in names))
+    (tmp / "again").mkdir(exist_ok=True)
     again = _map(db_path, image_dir, tmp / "again", n, K, cfg)
     if again is None or again.num_reg_images() < rec.num_reg_images():
         return rec, names

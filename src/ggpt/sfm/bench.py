@@ -202,7 +202,15 @@ def run_bench(args) -> int:
     if args.data:
         from ggpt.matching import MatchConfig
 
-        match = MatchConfig(sparse_init=args.sparse_init)
+        match = MatchConfig(sparse_init=args.sparse_init or bool(args.sparse_matcher),
+                            sparse_matcher=args.sparse_matcher or "sift")
+        from dataclasses import replace
+
+        from ggpt.matching.learned import DEFAULT_MATCHER
+
+        if (args.matcher or DEFAULT_MATCHER) != "sift":  # learned tracks anchor BA and judge it
+            name = args.matcher or DEFAULT_MATCHER
+            cfg = replace(cfg, learned_anchors=name, acceptance=replace(cfg.acceptance, evidence_matcher=name))
         if args.shift_search:
             match = match.with_shift_search(args.shift_search)
         scenes = bench_scenes(args.data, cfg, args.width, match)
@@ -329,6 +337,10 @@ def register_bench(sub) -> None:
     p.add_argument("--width", type=int, default=518, help="working width of the scenes (the prior's)")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
     p.add_argument("--sparse-init", action="store_true", help="SIFT + PnP correction of the starting warps")
+    p.add_argument("--matcher", default=None, choices=["aliked", "disk", "xfeat", "sift"],
+                   help="sparse matcher whose tracks anchor BA and judge it (default: ggpt.matching.learned's)")
+    p.add_argument("--sparse-matcher", default=None, choices=["aliked", "disk", "xfeat"],
+                   help="correct the starting warps by PnP on this learned matcher's matches")
     p.add_argument("--shift-search", choices=("phase", "ncc"), default=None,
                    help="how the flows' starting warp is shifted globally (default: the matcher's)")
     p.add_argument("--shallow-focal-prior", type=float, default=0.0, metavar="SIGMA",
