@@ -161,7 +161,7 @@ def _run_stages(inputs: Inputs, out: Path, config: ReconstructConfig, method: st
 
     bar.set_description("prior")
     key = C.stage_key(inputs.fingerprint, backend=backend, file=_file_hash(prior_path), options=config.prior_options,
-                      device=config.device)
+                      device=config.device, matcher=config.matcher)
     hit = cache.load("prior", key)
     if hit is not None:
         prior, meta = C.prior_from(hit[0], source=hit[1].get("source", backend)), hit[1]
@@ -352,7 +352,9 @@ def run_prior(backend: str, path: Path | None, inputs: Inputs, config: Reconstru
     if backend == "colmap" and inputs.intrinsics is None and "prior_focal" not in options:
         options["prior_focal"] = exif_focal(inputs)
     if backend == "colmap" and "features" not in options:
-        options["features"] = sparse_matcher(config)
+        from ggpt.matching.learned import DEFAULT_COLMAP_FEATURES
+
+        options["features"] = sparse_matcher(config) if config.matcher else DEFAULT_COLMAP_FEATURES
     try:
         prior = predict(scene, device=config.device, intrinsics=inputs.intrinsics, **options)
     except ImportError as exc:
