@@ -153,3 +153,20 @@ def test_gradcheck_with_shared_voxels():
     weight = torch.randn(27, 3, 2, dtype=torch.float64, requires_grad=True)
     bias = torch.randn(2, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(lambda f, w, b: submanifold_conv3d(f, nmap, w, b), (feat, weight, bias))
+
+
+def test_under_bf16_autocast_it_multiplies_in_bf16_and_trains_the_float32_weight():
+    """Autocast does not reach inside the hand-written backward: the conv casts to autocast's dtype itself."""
+    size, c = 10, 16
+    grid, batch = unique_voxels(600, size, n_batch=1)
+    feat = torch.randn(600, c)
+    conv = SubMConv3d(c, c)
+    nmap = build_neighbour_map(grid, batch)
+    want = dense_reference(conv, grid, batch, feat, size)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        got = conv(feat, nmap)
+    assert got.dtype == torch.bfloat16
+    err = (got.double() - want).abs().max() / want.abs().max()
+    assert 1e-5 < err < 2e-2  # bf16 rounding: neither float32 exact nor wrong
+    got.float().square().sum().backward()
+    assert conv.weight.grad.dtype == torch.float32 and conv.weight.grad.abs().sum() > 0

@@ -195,3 +195,48 @@ def test_dev_evaluation_runs_bench_code_and_an_untrained_network_scores_its_inpu
     # an untrained network returns its input up to the chunks' float round trip (1e-7 m)
     assert row["auc5_ggpt_baseline"] == pytest.approx(row["auc5_baseline"], abs=1e-3) and "auc5_ggpt" not in row
     assert dev_score(row) == row["auc5_ggpt_baseline"]
+
+
+def test_draws_made_ahead_by_threads_are_the_draws_made_when_needed(train_data):
+    from ggpt.train.data import WindowSet
+    from ggpt.train.loop import Draws
+
+    cfg = _cfg(train_data, chunks=2, accum=2, steps=3)
+    data = WindowSet(train_data, cfg.sampling)
+    inline, ahead = Draws(data, cfg, 0), Draws(data, cfg, 0, threads=2)
+    keys = [(s, m, w) for s in range(3) for m in range(2) for w in (2,)] + [(2, 1, 1)]  # last: windows changed
+    for key in keys:
+        a, b = inline.get(*key), ahead.get(*key)
+        assert torch.equal(a.coords, b.coords) and torch.equal(a.offsets, b.offsets)
+    assert ahead.ahead == {}  # nothing drawn past the last step
+    ahead.close()
+
+
+def test_a_deadline_ends_the_session_in_time_with_a_checkpoint_and_a_fitted_schedule(train_data, tmp_path):
+    import time
+
+    saved = []
+    start = time.time()
+    summary = train(_cfg(train_data, steps=10_000, warmup=50), tmp_path / "run", progress=False,
+                    deadline=start + 7, fit_schedule=True, on_save=lambda net, step: saved.append(step))
+    took = time.time() - start
+    state = torch.load(tmp_path / "run" / "last.pt", weights_only=False)
+    assert took < 7 + 2 and 10 < summary["step"] < 10_000  # fitted after 10 timed steps, long before 10k
+    assert state["step"] == summary["step"] and saved[-1] == summary["step"]
+    assert 10 < state["config"]["steps"] < 10_000  # the cosine was fitted to the deadline
+    assert abs(state["config"]["steps"] - summary["step"]) <= max(3, 0.5 * summary["step"])
+
+
+def test_bf16_autocast_keeps_the_loss_of_float32(train_data):
+    from ggpt.model.ggpt_net import GGPTNet
+
+    prep = prepare_window(train_data / "000000", "vggt")
+    batch = sample_training_chunk(prep, "prior", torch.Generator().manual_seed(3), replace(SMALL, max_points=1500))
+    torch.manual_seed(0)
+    net = GGPTNet("tiny")
+    torch.nn.init.normal_(net.head[-1].weight, std=1e-2)
+    full, _ = batch_loss(net, batch, _cfg(train_data))
+    half, _ = batch_loss(net, batch, _cfg(train_data, amp="bf16"))
+    half, full = half.detach(), full.detach()
+    assert half.dtype == torch.float32 and float(half) != float(full)
+    assert math.isclose(float(half), float(full), rel_tol=5e-2, abs_tol=5e-3)

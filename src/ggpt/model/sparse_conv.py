@@ -197,7 +197,13 @@ def submanifold_conv3d(feat: Tensor, nmap: NeighbourMap, weight: Tensor, bias: T
     else:
         count = torch.bincount(nmap.point_voxel, minlength=nmap.num_rows).to(feat.dtype)
         rows = feat.new_zeros(nmap.num_rows, feat.shape[1]).index_add_(0, nmap.point_voxel, feat) / count[:, None]
-    out = _SubMConvFn.apply(rows.contiguous(), weight.contiguous(), bias, nmap.out_rows, nmap.in_rows, nmap.splits)
+    device = feat.device.type
+    if torch.is_autocast_enabled(device):  # the hand-written backward multiplies in one dtype: autocast's
+        dtype = torch.get_autocast_dtype(device)
+        rows, weight, bias = rows.to(dtype), weight.to(dtype), None if bias is None else bias.to(dtype)
+    with torch.autocast(device, enabled=False):
+        out = _SubMConvFn.apply(rows.contiguous(), weight.contiguous(), bias, nmap.out_rows, nmap.in_rows,
+                                nmap.splits)
     return out if nmap.point_voxel is None else out.index_select(0, nmap.point_voxel)
 
 

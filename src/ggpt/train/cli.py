@@ -6,6 +6,7 @@ import argparse
 import json
 import logging
 import sys
+import time
 from pathlib import Path
 
 
@@ -42,6 +43,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ckpt-every", type=int, default=0, help="also checkpoint every N steps")
     p.add_argument("--stop-after", type=int, default=None, help="end this session after N steps (resumable)")
     p.add_argument("--threads", type=int, default=None, help="torch threads per process (default: free cores)")
+    p.add_argument("--minutes", type=float, default=None,
+                   help="end this session after this many wall minutes (last checkpoint and dev evaluation "
+                        "included) and fit the schedule (--steps) to them")
+    p.add_argument("--amp", default="none", choices=["none", "bf16"], help="bf16 autocast of the network (CUDA)")
+    p.add_argument("--compile", action="store_true", help="torch.compile the network (dynamic shapes)")
+    p.add_argument("--no-recompute", action="store_true",
+                   help="keep activations instead of recomputing them in the backward pass (faster, more memory)")
+    p.add_argument("--prefetch", type=int, default=0, help="threads drawing the next steps' chunks ahead")
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -71,11 +80,14 @@ def run(args: argparse.Namespace) -> int:
                       device=args.device, eval_every=args.eval_every if args.dev else 0,
                       eval_data=[str(p) for p in args.dev or []], eval_xs_cache=str(args.xs_cache or ""),
                       ckpt_minutes=args.ckpt_minutes, ckpt_every=args.ckpt_every, init=str(args.init or ""),
-                      init_head=args.init_head)
+                      init_head=args.init_head, amp=args.amp, compile=args.compile,
+                      activation_checkpointing=not args.no_recompute, prefetch=args.prefetch)
     cfg.loss.lambda_id = args.lambda_id
     cfg.sampling.patches = PatchConfig(half_width_frac=args.chunk_frac, min_guidance=args.min_guidance)
     logging.getLogger(__name__).info("ggpt train: %d process(es) x %d thread(s)", ddp.world_size(), threads)
-    summary = train(cfg, args.out, resume=args.resume, stop_after=args.stop_after, progress=not args.no_progress)
+    deadline = None if args.minutes is None else time.time() + 60 * args.minutes
+    summary = train(cfg, args.out, resume=args.resume, stop_after=args.stop_after, progress=not args.no_progress,
+                    deadline=deadline, fit_schedule=deadline is not None)
     ddp.finish()
     if ddp.rank() == 0:
         print(json.dumps({k: v for k, v in summary.items() if k != "best"} | {"best": summary["best"]}, default=str))

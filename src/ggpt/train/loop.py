@@ -20,6 +20,9 @@ import logging
 import math
 import os
 import time
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -71,6 +74,12 @@ class TrainConfig:
     # "zero": take the trunk of ``init`` but start the head's offset rows at zero, so the untrained
     # network returns its input (a residual on ``--input baseline``); offset_scale may then differ
     init_head: str = "keep"
+    # how the steps run (none changes what a step computes, up to rounding): bf16 autocast of the
+    # network on CUDA, torch.compile, activation recomputation (saves memory, costs a third more forward)
+    amp: str = "none"  # "none" or "bf16"
+    compile: bool = False
+    activation_checkpointing: bool = True
+    prefetch: int = 0  # threads that draw the next steps' micro-batches while the network runs
 
     def modes(self) -> tuple[str, ...]:
         return ("prior", "baseline") if self.input == "mixed" else (self.input,)
@@ -101,8 +110,10 @@ def lr_at(step: int, cfg: TrainConfig) -> float:
 def batch_loss(net: torch.nn.Module, batch: TrainingBatch, cfg: TrainConfig) -> tuple[torch.Tensor, dict]:
     """The scale-free loss of a batch and its terms (see the module docstring)."""
     dev = torch.device(cfg.device)
-    x_hat, conf = net(batch.coords.to(dev), batch.is_guidance.to(dev), batch.link.to(dev), batch.has_link.to(dev),
-                      batch.offsets.to(dev))
+    with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=cfg.amp == "bf16"):
+        x_hat, conf = net(batch.coords.to(dev), batch.is_guidance.to(dev), batch.link.to(dev),
+                          batch.has_link.to(dev), batch.offsets.to(dev))
+    x_hat, conf = x_hat.float(), conf.float()  # the loss in float32
     s = batch.scale.to(dev)[:, None]
     target, link = batch.target.to(dev) * s, batch.link.to(dev) * s
     terms = ggpt_loss(x_hat * s, conf, target, batch.valid.to(dev), link, batch.has_link.to(dev), cfg.loss)
@@ -143,7 +154,8 @@ class Run:
                                       f"(model {cfg.model}, input {cfg.input})")
             # a resumed run may be extended, and evaluated or checkpointed at another cadence (none of
             # which changes its training trajectory)
-            for key in ("steps", "eval_every", "eval_data", "eval_xs_cache", "ckpt_minutes", "ckpt_every", "device"):
+            for key in ("steps", "eval_every", "eval_data", "eval_xs_cache", "ckpt_minutes", "ckpt_every", "device",
+                        "amp", "compile", "activation_checkpointing", "prefetch"):
                 setattr(saved, key, getattr(cfg, key))
             self.cfg = saved
         else:
@@ -218,7 +230,8 @@ def plot_curves(path: Path, rows: list[dict], dev_rows: list[dict]) -> None:
 
 
 def train(cfg: TrainConfig, out: str | Path, resume: bool = False, stop_after: int | None = None,
-          progress: bool = True) -> dict:
+          progress: bool = True, deadline: float | None = None, fit_schedule: bool = False,
+          on_save: Callable[[GGPTNet, int], None] | None = None) -> dict:
     """Train (or resume) a run; returns a summary (steps, hours, best dev numbers).
 
     Args:
@@ -226,6 +239,11 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, stop_after: i
         out: the run folder.
         stop_after: end this session after this many optimiser steps (a checkpoint is written),
             as if the process were stopped there.
+        deadline: a ``time.time()`` by which this session ends, its last checkpoint and (with dev
+            scenes) a last dev evaluation included; measured step, evaluation and save times decide.
+        fit_schedule: with ``deadline``, set ``steps`` (the cosine's length) to the steps that fit
+            before it, once the first steps are timed (within the warmup, whose rate ignores ``steps``).
+        on_save: called on rank 0 with the network and the step after every checkpoint.
     """
 
     ddp.init()
@@ -235,8 +253,11 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, stop_after: i
         raise ValidationError(f"ggpt train: --input must be one of {INPUT_CHOICES}, got {cfg.input!r}")
     if cfg.init_head not in ("keep", "zero"):
         raise ValidationError(f"ggpt train: --init-head must be keep or zero, got {cfg.init_head!r}")
+    if cfg.amp not in ("none", "bf16"):
+        raise ValidationError(f"ggpt train: --amp must be none or bf16, got {cfg.amp!r}")
     torch.manual_seed(cfg.seed)
-    net = GGPTNet(dataclasses.replace(ggpt_config(cfg.model), offset_scale=cfg.offset_scale)).to(cfg.device)
+    net = GGPTNet(dataclasses.replace(ggpt_config(cfg.model), offset_scale=cfg.offset_scale),
+                  activation_checkpointing=cfg.activation_checkpointing).to(cfg.device)
     opt = torch.optim.AdamW(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     data = WindowSet(cfg.data, cfg.sampling)
     step, rows, dev_rows, best, hours = 0, [], [], {}, 0.0
@@ -251,13 +272,16 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, stop_after: i
         torch.set_rng_state(run.state["torch_rng"])
         log.info("resumed %s at step %d (%d windows)", out, step, windows)
     ddp.broadcast_parameters(net)
+    forward = torch.compile(net, dynamic=True) if cfg.compile else net
+    clock = _Clock(deadline)
     evaluator = DevEvaluator(cfg) if (cfg.eval_every and cfg.eval_data and run.rank == 0) else None
     if evaluator is not None and (not dev_rows or dev_rows[-1].get("scenes") != evaluator.names):
         if dev_rows:
             log.info("dev scenes changed (%s -> %s): evaluating at step %d", dev_rows[-1].get("scenes"),
                      evaluator.names, step)
             best = {}
-        dev_rows.append({"step": step, **evaluator.evaluate(net)})
+        with clock.timing("eval"):
+            dev_rows.append({"step": step, **evaluator.evaluate(net)})
         best = _maybe_best(run, net, dev_rows[-1], best, step, hours, windows, data)
     t_session, t_ckpt = time.time(), time.time()
     bar = None
@@ -266,6 +290,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, stop_after: i
 
         bar = tqdm(total=cfg.steps, initial=step, desc="ggpt train", dynamic_ncols=True)
     session_steps = 0
+    draws = Draws(data, cfg, run.rank, cfg.prefetch)
     while step < cfg.steps:
         t0 = time.perf_counter()
         for g in opt.param_groups:
@@ -274,8 +299,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, stop_after: i
         opt.zero_grad(set_to_none=True)
         stats: dict = {}
         for micro in range(cfg.accum):
-            batch = data.sample(cfg.chunks, cfg.modes(), step_generator(cfg, step, micro, run.rank), windows)
-            loss, st = batch_loss(net, batch, cfg)
+            batch = draws.get(step, micro, windows)
+            loss, st = batch_loss(forward, batch, cfg)
             (loss / cfg.accum).backward()
             for k, v in st.items():
                 stats[k] = stats.get(k, 0.0) + v / (1 if k == "points" else cfg.accum)
@@ -285,18 +310,32 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, stop_after: i
         step += 1
         session_steps += 1
         dt = time.perf_counter() - t0
+        clock.add("step", dt, skip=session_steps <= FIT_SKIP)
         stats = ddp.average_stats(stats)
         rows.append({"step": step, "lr": lr_at(step - 1, cfg), "grad_norm": gnorm, "seconds": dt,
                      "points_per_s": stats["points"] * run.world / dt, **stats})
         if bar is not None:
             bar.update(1)
             bar.set_postfix(loss=f"{stats['loss']:.4f}", ratio=f"{stats['err_out'] / max(stats['err_in'], 1e-12):.3f}")
+        if fit_schedule and deadline is not None and session_steps == FIT_SKIP + FIT_STEPS:
+            cfg.steps = step + clock.steps_left(cfg, evaluator is not None)
+            run.cfg.steps = cfg.steps
+            draws.steps = cfg.steps
+            log.info("ggpt train: %.3f s a step; the schedule ends at step %d, before the deadline",
+                     clock.mean("step"), cfg.steps)
+            if bar is not None:
+                bar.total = cfg.steps
         elapsed_h = hours + (time.time() - t_session) / 3600
-        if evaluator is not None and step % cfg.eval_every == 0:
-            dev_rows.append({"step": step, **evaluator.evaluate(net)})
+        if evaluator is not None and step % cfg.eval_every == 0 and not clock.late(evaluator is not None):
+            with clock.timing("eval"):
+                dev_rows.append({"step": step, **evaluator.evaluate(net)})
             log.info("dev at step %d: %s", step, {k: v for k, v in dev_rows[-1].items() if k != "step"})
             best = _maybe_best(run, net, dev_rows[-1], best, step, elapsed_h, windows, data)
-        done = step >= cfg.steps or (stop_after is not None and session_steps >= stop_after)
+        late = ddp.agree_flag(clock.late(evaluator is not None))
+        done = step >= cfg.steps or (stop_after is not None and session_steps >= stop_after) or late
+        if done and evaluator is not None and dev_rows[-1]["step"] != step:  # a last evaluation of the weights kept
+            dev_rows.append({"step": step, **evaluator.evaluate(net)})
+            best = _maybe_best(run, net, dev_rows[-1], best, step, elapsed_h, windows, data)
         due = ddp.agree_flag((time.time() - t_ckpt) / 60 >= cfg.ckpt_minutes
                              or bool(cfg.ckpt_every and step % cfg.ckpt_every == 0))
         if due or done:
@@ -304,10 +343,14 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, stop_after: i
                 windows = ddp.agree_windows(data.refresh() if run.rank == 0 else 0)
                 if run.rank != 0:
                     data.refresh()
-            run.save(net, opt, step, windows, rows, dev_rows, best, elapsed_h)
+            with clock.timing("save"):
+                run.save(net, opt, step, windows, rows, dev_rows, best, elapsed_h)
+                if on_save is not None and run.rank == 0:
+                    on_save(net, step)
             t_ckpt = time.time()
         if done:
             break
+    draws.close()
     if bar is not None:
         bar.close()
     hours += (time.time() - t_session) / 3600
@@ -319,6 +362,82 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, stop_after: i
         _write_train_json(run.out / "final", cfg, step, hours, windows, data, dev_rows[-1] if dev_rows else {})
     return {"step": step, "hours": hours, "best": best, "windows": windows, "checksums": checksums,
             "final_loss": rows[-1]["loss"] if rows else None}
+
+
+FIT_SKIP, FIT_STEPS = 2, 8  # steps not timed (allocator and compile warm-up), then steps timed to fit the schedule
+
+
+class _Clock:
+    """Seconds that steps, evaluations and saves took in this session, and the deadline they must meet."""
+
+    def __init__(self, deadline: float | None) -> None:
+        self.deadline = deadline
+        self.seconds: dict[str, list[float]] = {"step": [], "eval": [], "save": []}
+
+    def add(self, what: str, seconds: float, skip: bool = False) -> None:
+        if not skip:
+            self.seconds[what].append(seconds)
+
+    @contextmanager
+    def timing(self, what: str):
+        t = time.perf_counter()
+        yield
+        self.add(what, time.perf_counter() - t)
+
+    def mean(self, what: str, default: float = 0.0) -> float:
+        s = self.seconds[what]
+        return sum(s) / len(s) if s else default
+
+    def reserve(self, evaluates: bool) -> float:
+        """Seconds to keep for the end: a step, a save and, with dev scenes, an evaluation."""
+        return self.mean("step") + self.mean("save", 1.0) + (self.mean("eval") if evaluates else 0.0)
+
+    def late(self, evaluates: bool) -> bool:
+        return self.deadline is not None and time.time() + self.reserve(evaluates) >= self.deadline
+
+    def steps_left(self, cfg: TrainConfig, evaluates: bool) -> int:
+        """Steps that fit before the deadline at the measured rates, evaluations and saves included."""
+        left = self.deadline - time.time() - self.reserve(evaluates)
+        left -= self.mean("save", 1.0) * left / 60 / max(cfg.ckpt_minutes, 1e-3)
+        per_step = self.mean("step") + (self.mean("eval") / cfg.eval_every if evaluates and cfg.eval_every else 0.0)
+        return max(1, int(left / max(per_step, 1e-6)))
+
+
+class Draws:
+    """The micro-batches of the coming steps, drawn ahead by ``threads`` threads (0: each when needed).
+
+    A draw depends only on (seed, step, micro-batch, rank) and the window count, so one made ahead is
+    the one made when needed; draws made ahead for another window count are dropped.
+    """
+
+    def __init__(self, data: WindowSet, cfg: TrainConfig, rank: int, threads: int = 0) -> None:
+        self.data, self.cfg, self.rank, self.steps = data, cfg, rank, cfg.steps
+        self.pool = ThreadPoolExecutor(threads) if threads > 0 else None
+        self.depth = threads + 1
+        self.ahead: dict[tuple[int, int, int], Future] = {}
+
+    def draw(self, step: int, micro: int, windows: int) -> TrainingBatch:
+        return self.data.sample(self.cfg.chunks, self.cfg.modes(), step_generator(self.cfg, step, micro, self.rank),
+                                windows)
+
+    def get(self, step: int, micro: int, windows: int) -> TrainingBatch:
+        if self.pool is None:
+            return self.draw(step, micro, windows)
+        ready = self.ahead.pop((step, micro, windows), None)
+        for key in [k for k in self.ahead if k[2] != windows or k[:2] < (step, micro)]:
+            self.ahead.pop(key).cancel()
+        s, m = step, micro
+        for _ in range(self.depth):
+            s, m = (s + 1, 0) if m + 1 == self.cfg.accum else (s, m + 1)
+            if s >= self.steps:
+                break
+            if (s, m, windows) not in self.ahead:
+                self.ahead[(s, m, windows)] = self.pool.submit(self.draw, s, m, windows)
+        return ready.result() if ready is not None else self.draw(step, micro, windows)
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _warm_start(net: GGPTNet, folder: str, zero_offsets: bool = False) -> None:
@@ -404,9 +523,10 @@ class DevEvaluator:
 
         net.eval()
         out: dict[str, float] = {}
+        config = dataclasses.replace(bench_config(), device=self.cfg.device)
         for scene, sfm, ref, baseline in self.cases:
             row = dict(ref)
-            row.update(ggpt_rows(scene, sfm, net, net, bench_config(), baseline, inputs=self.cfg.modes()))
+            row.update(ggpt_rows(scene, sfm, net, net, config, baseline, inputs=self.cfg.modes()))
             for k, v in row.items():
                 if k.startswith("auc"):
                     out[k] = out.get(k, 0.0) + v / len(self.cases)
