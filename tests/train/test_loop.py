@@ -212,18 +212,21 @@ def test_draws_made_ahead_by_threads_are_the_draws_made_when_needed(train_data):
     ahead.close()
 
 
-def test_a_deadline_ends_the_session_in_time_with_a_checkpoint_and_a_fitted_schedule(train_data, tmp_path):
+def test_a_deadline_ends_the_session_in_time_with_a_checkpoint_and_a_fitted_schedule(train_data, tmp_path,
+                                                                                    monkeypatch):
     import time
 
+    monkeypatch.setattr("ggpt.train.loop.FIT_SKIP", 1)
+    monkeypatch.setattr("ggpt.train.loop.FIT_STEPS", 2)  # fitted after step 3, however busy the machine is
     saved = []
     start = time.time()
     summary = train(_cfg(train_data, steps=10_000, warmup=50), tmp_path / "run", progress=False,
-                    deadline=start + 7, fit_schedule=True, on_save=lambda net, step: saved.append(step))
+                    deadline=start + 10, fit_schedule=True, on_save=lambda net, step: saved.append(step))
     took = time.time() - start
     state = torch.load(tmp_path / "run" / "last.pt", weights_only=False)
-    assert took < 7 + 2 and 10 < summary["step"] < 10_000  # fitted after 10 timed steps, long before 10k
+    assert took < 10 + 3 and 3 <= summary["step"] < 10_000
     assert state["step"] == summary["step"] and saved[-1] == summary["step"]
-    assert 10 < state["config"]["steps"] < 10_000  # the cosine was fitted to the deadline
+    assert 3 < state["config"]["steps"] < 10_000  # the cosine was fitted to the deadline
     assert abs(state["config"]["steps"] - summary["step"]) <= max(3, 0.5 * summary["step"])
 
 

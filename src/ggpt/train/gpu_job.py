@@ -25,6 +25,7 @@ import logging
 import multiprocessing as mp
 import os
 import shutil
+import signal
 import statistics
 import sys
 import time
@@ -138,6 +139,10 @@ class Windows:
         return [r.get() for r in self.dev] if all(r.ready() for r in self.dev) else None
 
     def close(self) -> None:
+        # SIGKILL, not terminate()'s SIGTERM: pycolmap's handler prints a stack trace per busy worker
+        for proc in self.pool._pool:
+            if proc.is_alive():
+                os.kill(proc.pid, signal.SIGKILL)
         self.pool.terminate()
         self.pool.join()
 
@@ -232,7 +237,8 @@ class Exporter:
         gen_s = time.time() - self.windows.t0 if self.windows is not None else None
         return {
             "steps": step, "chunks_per_step": self.cfg.chunks, "windows_in_use": state["windows"],
-            "windows_made": made, "windows_per_min": None if gen_s is None else round(60 * made / gen_s, 2),
+            "windows_made": made, "workers": None if self.windows is None else self.cfg.workers,
+            "windows_per_min": None if gen_s is None else round(60 * made / gen_s, 2),  # dev scenes' time included
             "points_per_s": statistics.median(r["points_per_s"] for r in timed) if timed else None,
             "seconds_per_step": statistics.median(r["seconds"] for r in timed) if timed else None,
             "dev_auc5_start": auc[0].get(key) if auc else None, "dev_auc5_last": auc[-1].get(key) if auc else None,
@@ -320,6 +326,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="seconds kept after training for the last outputs")
     p.add_argument("--t0", type=float, default=None, help="time.time() at which the job started (the install counts)")
     p.add_argument("--data", default="", help="train on this windows folder instead of making windows")
+    p.add_argument("--num-windows", type=int, default=d.num_windows, help="windows to make at most")
     p.add_argument("--first-window", type=int, default=d.first_window)
     p.add_argument("--workers", type=int, default=d.workers)
     p.add_argument("--min-windows", type=int, default=d.min_windows)
