@@ -241,12 +241,15 @@ class Exporter:
             "windows_per_min": None if gen_s is None else round(60 * made / gen_s, 2),  # dev scenes' time included
             "points_per_s": statistics.median(r["points_per_s"] for r in timed) if timed else None,
             "seconds_per_step": statistics.median(r["seconds"] for r in timed) if timed else None,
+            # the share of a step spent waiting for its chunks: near 1, the CPU side bounds the run
+            "draw_wait_share": statistics.median(r["draw_s"] / r["seconds"] for r in timed) if timed else None,
             "dev_auc5_start": auc[0].get(key) if auc else None, "dev_auc5_last": auc[-1].get(key) if auc else None,
             "dev_auc5_best": (state["best"] or {}).get(key), "best_step": (state["best"] or {}).get("step"),
             "dev_scenes": dev[-1].get("scenes") if dev else None,
             "dev_curve": [{k: v for k, v in r.items() if k == "step" or k.startswith("auc")} for r in dev],
             "timeline_s": self.timeline, "job": asdict(self.cfg),
-            "rows": [{k: r[k] for k in ("step", "lr", "loss", "err_in", "err_out", "points", "seconds")} for r in rows],
+            "rows": [{k: r[k] for k in ("step", "lr", "loss", "err_in", "err_out", "points", "seconds", "draw_s")}
+                     for r in rows],
         }
 
 

@@ -298,6 +298,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, stop_after: i
         net.train()
         opt.zero_grad(set_to_none=True)
         stats: dict = {}
+        draws.waited_s = 0.0
         for micro in range(cfg.accum):
             batch = draws.get(step, micro, windows)
             loss, st = batch_loss(forward, batch, cfg)
@@ -312,7 +313,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, stop_after: i
         dt = time.perf_counter() - t0
         clock.add("step", dt, skip=session_steps <= FIT_SKIP)
         stats = ddp.average_stats(stats)
-        rows.append({"step": step, "lr": lr_at(step - 1, cfg), "grad_norm": gnorm, "seconds": dt,
+        rows.append({"step": step, "lr": lr_at(step - 1, cfg), "grad_norm": gnorm, "seconds": dt, "draw_s": draws.waited_s,
                      "points_per_s": stats["points"] * run.world / dt, **stats})
         if bar is not None:
             bar.update(1)
@@ -415,12 +416,21 @@ class Draws:
         self.pool = ThreadPoolExecutor(threads) if threads > 0 else None
         self.depth = threads + 1
         self.ahead: dict[tuple[int, int, int], Future] = {}
+        self.waited_s = 0.0
 
     def draw(self, step: int, micro: int, windows: int) -> TrainingBatch:
         return self.data.sample(self.cfg.chunks, self.cfg.modes(), step_generator(self.cfg, step, micro, self.rank),
                                 windows)
 
     def get(self, step: int, micro: int, windows: int) -> TrainingBatch:
+        """The draw of (step, micro-batch); ``waited_s`` adds the seconds the caller waited for it."""
+        t = time.perf_counter()
+        try:
+            return self._get(step, micro, windows)
+        finally:
+            self.waited_s += time.perf_counter() - t
+
+    def _get(self, step: int, micro: int, windows: int) -> TrainingBatch:
         if self.pool is None:
             return self.draw(step, micro, windows)
         ready = self.ahead.pop((step, micro, windows), None)
