@@ -243,3 +243,26 @@ def test_bf16_autocast_keeps_the_loss_of_float32(train_data):
     half, full = half.detach(), full.detach()
     assert half.dtype == torch.float32 and float(half) != float(full)
     assert math.isclose(float(half), float(full), rel_tol=5e-2, abs_tol=5e-3)
+
+
+def test_dev_reference_rows_are_cached_beside_the_x_s_they_came_from(train_data, tmp_path, monkeypatch):
+    import os
+    import shutil
+
+    from ggpt.train.loop import cached_reference_rows
+
+    xs = tmp_path / "xs_vggt.pt"
+    shutil.copyfile(train_data / "000000" / "xs_vggt.pt", xs)
+    calls = []
+
+    def fake(scene, sfm):
+        calls.append(1)
+        return {"auc5_prior": float(len(calls))}, torch.full((2, 3), float(len(calls)))
+
+    monkeypatch.setattr("ggpt.refine.bench.reference_rows", fake)
+    first = cached_reference_rows(None, None, xs)
+    again = cached_reference_rows(None, None, xs)
+    assert len(calls) == 1 and again[0] == first[0] and torch.equal(again[1], first[1])
+    assert (tmp_path / "reference_vggt.pt").is_file()
+    os.utime(xs, (1e9, 1e9))  # another X_s: computed again
+    assert cached_reference_rows(None, None, xs)[0] == {"auc5_prior": 2.0} and len(calls) == 2

@@ -10,7 +10,8 @@ ARCHIVE=${GGPT_SITE_ARCHIVE:-.device/send/site.tar.xz}
 SITE=${GGPT_SITE:-/tmp/ggpt-site}
 if [ -f "$ARCHIVE" ]; then
   mkdir -p "$SITE"
-  tar -xJf "$ARCHIVE" -C "$SITE"
+  # Python's lzma, not tar -J: the machine's image need not have xz
+  "$PYTHON" -c 'import sys, tarfile; a = tarfile.open(sys.argv[1]); a.extractall(sys.argv[2], **({"filter": "tar"} if hasattr(tarfile, "tar_filter") else {}))' "$ARCHIVE" "$SITE"
   echo "train.sh: unpacked $ARCHIVE into $SITE ($(find "$SITE" -type f | wc -l) files) in $("$PYTHON" -c "import time; print(round(time.time() - $T0, 1))") s"
   export PYTHONPATH="$SITE${PYTHONPATH:+:$PYTHONPATH}"
 else

@@ -100,13 +100,17 @@ def publish(root: Path, dest: Path, profile: str) -> str:
 
 
 def dev_task(family: str, index: int, root: str, cache: str) -> str:
-    """Make dev scene ``family``-8 ``index`` (``ggpt synth benchmark --split dev``) and cache its X_s."""
+    """Make dev scene ``family``-8 ``index`` (``ggpt synth benchmark --split dev``), cache its X_s and
+    the prior's and baseline's rows (so the trainer does not compute them while the GPU waits)."""
+    from ggpt.io.scene import read_scene
     from ggpt.synth.bench import Job, run_job
-    from ggpt.synth.train_windows import cache_scene_xs
+    from ggpt.synth.train_windows import cache_scene_xs, load_sfm
+    from ggpt.train.loop import cached_reference_rows
 
     scene = Path(root) / f"{family}-{DEV_VIEWS}" / f"{index:04d}"
     run_job(Job(family, DEV_VIEWS, index, str(scene), split="dev"))
-    cache_scene_xs(scene, "vggt", cache)
+    xs = cache_scene_xs(scene, "vggt", cache)
+    cached_reference_rows(read_scene(scene), load_sfm(xs), xs)
     return str(scene)
 
 

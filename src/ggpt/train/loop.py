@@ -509,7 +509,6 @@ class DevEvaluator:
 
     def __init__(self, cfg: TrainConfig) -> None:
         from ggpt.io.scene import read_scene
-        from ggpt.refine.bench import reference_rows
         from ggpt.synth.train_windows import cached_xs_path, load_sfm
 
         self.cfg = cfg
@@ -521,7 +520,7 @@ class DevEvaluator:
                 continue
             scene = read_scene(root)
             sfm = load_sfm(path)
-            row, baseline = reference_rows(scene, sfm)
+            row, baseline = cached_reference_rows(scene, sfm, path)
             self.cases.append((scene, sfm, row, baseline))
         self.names = " ".join(str(Path(c[0].root).relative_to(Path(c[0].root).parents[1])) for c in self.cases)
         if not self.cases:
@@ -542,6 +541,26 @@ class DevEvaluator:
                     out[k] = out.get(k, 0.0) + v / len(self.cases)
         net.train()
         return {"scenes": self.names, **out}
+
+
+def cached_reference_rows(scene, sfm, xs_path: Path) -> tuple[dict, torch.Tensor]:
+    """``refine.bench.reference_rows`` of a dev scene, read from (or written to) ``reference_<profile>.pt``
+    beside its cached X_s while that X_s (its mtime) and the baseline's defaults are those they came from."""
+    from ggpt.refine import bench
+    from ggpt.refine.baseline import BaselineConfig
+
+    xs_path = Path(xs_path)
+    cache = xs_path.with_name(xs_path.name.replace("xs_", "reference_", 1))
+    key = {"xs_mtime": xs_path.stat().st_mtime, "baseline": repr(BaselineConfig())}
+    if cache.is_file():
+        d = torch.load(cache, weights_only=False)
+        if d.get("key") == key:
+            return d["row"], d["baseline"]
+    row, baseline = bench.reference_rows(scene, sfm)
+    tmp = cache.with_suffix(".tmp")
+    torch.save({"key": key, "row": row, "baseline": baseline}, tmp)
+    tmp.replace(cache)
+    return row, baseline
 
 
 def configure_threads(processes: int) -> int:
