@@ -63,7 +63,7 @@ def test_the_report_counts_steps_points_and_dev_auc(miniature):
     assert report["steps"] >= 3 and report["steps"] == len(report["rows"])
     assert report["points_per_s"] > 0 and report["windows_in_use"] == 2 and 0 <= report["draw_wait_share"] <= 1
     curve = report["dev_curve"]  # the start, and the last weights evaluated before the deadline
-    assert [c["step"] for c in curve] == [0, report["steps"]]
+    assert [c["step"] for c in curve] == [0, report["steps"]] == [0, report["dev_auc5_last_step"]]
     assert 0 <= report["dev_auc5_start"] <= 100 and report["dev_auc5_last"] == curve[-1]["auc5_ggpt"]
     card = json.loads((out / "last" / "card.json").read_text())
     assert card["steps"] == report["steps"] and card["best_refiner"] == "baseline"

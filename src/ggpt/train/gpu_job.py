@@ -81,6 +81,8 @@ def window_task(index: int, staging: str, data: str) -> str | None:
     from ggpt.train.data import prepare_window
 
     spec = window_spec(index)
+    if (Path(data) / spec.name).is_dir():  # published by an earlier run in this work folder
+        return spec.name
     root = make_window(spec, staging)
     if prepare_window(root, spec.profile) is None:
         shutil.rmtree(root, ignore_errors=True)
@@ -115,9 +117,12 @@ def dev_task(family: str, index: int, root: str, cache: str) -> str:
 
 
 def _init_worker() -> None:
+    import pycolmap  # noqa: F401  (glog's signal handlers, installed on import, are replaced below)
     import torch
 
     torch.set_num_threads(1)
+    # exit at once on the pool's SIGTERM: glog's handler prints a stack trace per busy worker
+    signal.signal(signal.SIGTERM, lambda *_: os._exit(0))
 
 
 class Windows:
@@ -143,10 +148,6 @@ class Windows:
         return [r.get() for r in self.dev] if all(r.ready() for r in self.dev) else None
 
     def close(self) -> None:
-        # SIGKILL, not terminate()'s SIGTERM: pycolmap's handler prints a stack trace per busy worker
-        for proc in self.pool._pool:
-            if proc.is_alive():
-                os.kill(proc.pid, signal.SIGKILL)
         self.pool.terminate()
         self.pool.join()
 
@@ -248,6 +249,7 @@ class Exporter:
             # the share of a step spent waiting for its chunks: near 1, the CPU side bounds the run
             "draw_wait_share": statistics.median(r["draw_s"] / r["seconds"] for r in timed) if timed else None,
             "dev_auc5_start": auc[0].get(key) if auc else None, "dev_auc5_last": auc[-1].get(key) if auc else None,
+            "dev_auc5_last_step": auc[-1]["step"] if auc else None,
             "dev_auc5_best": (state["best"] or {}).get(key), "best_step": (state["best"] or {}).get("step"),
             "dev_scenes": dev[-1].get("scenes") if dev else None,
             "dev_curve": [{k: v for k, v in r.items() if k == "step" or k.startswith("auc")} for r in dev],
@@ -292,7 +294,7 @@ def run_gpu_job(cfg: JobConfig, t0: float | None = None) -> dict:
             if made is not None and windows.published() >= cfg.min_windows:
                 dev = made
                 break
-            if time.time() > deadline - 60:
+            if time.time() > deadline - min(60.0, cfg.budget_s / 4):  # too little left to train
                 windows.close()
                 raise RuntimeError(f"gpu job: {windows.published()} windows after {time.time() - t0:.0f} s; "
                                    f"too few to train before the deadline")

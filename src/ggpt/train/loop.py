@@ -334,7 +334,8 @@ def train(cfg: TrainConfig, out: str | Path, resume: bool = False, stop_after: i
             best = _maybe_best(run, net, dev_rows[-1], best, step, elapsed_h, windows, data)
         late = ddp.agree_flag(clock.late(evaluator is not None))
         done = step >= cfg.steps or (stop_after is not None and session_steps >= stop_after) or late
-        if done and evaluator is not None and dev_rows[-1]["step"] != step:  # a last evaluation of the weights kept
+        in_time = deadline is None or time.time() + clock.mean("eval") + clock.mean("save", 1.0) < deadline
+        if done and evaluator is not None and dev_rows[-1]["step"] != step and in_time:  # the last weights' score
             dev_rows.append({"step": step, **evaluator.evaluate(net)})
             best = _maybe_best(run, net, dev_rows[-1], best, step, elapsed_h, windows, data)
         due = ddp.agree_flag((time.time() - t_ckpt) / 60 >= cfg.ckpt_minutes
@@ -390,8 +391,8 @@ class _Clock:
         return sum(s) / len(s) if s else default
 
     def reserve(self, evaluates: bool) -> float:
-        """Seconds to keep for the end: a step, a save and, with dev scenes, an evaluation."""
-        return self.mean("step") + self.mean("save", 1.0) + (self.mean("eval") if evaluates else 0.0)
+        """Seconds to keep for the end: two steps (one may run long), a save and, with dev scenes, an evaluation."""
+        return 2 * self.mean("step") + self.mean("save", 1.0) + (self.mean("eval") if evaluates else 0.0)
 
     def late(self, evaluates: bool) -> bool:
         return self.deadline is not None and time.time() + self.reserve(evaluates) >= self.deadline
