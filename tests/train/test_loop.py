@@ -195,3 +195,74 @@ def test_dev_evaluation_runs_bench_code_and_an_untrained_network_scores_its_inpu
     # an untrained network returns its input up to the chunks' float round trip (1e-7 m)
     assert row["auc5_ggpt_baseline"] == pytest.approx(row["auc5_baseline"], abs=1e-3) and "auc5_ggpt" not in row
     assert dev_score(row) == row["auc5_ggpt_baseline"]
+
+
+def test_draws_made_ahead_by_threads_are_the_draws_made_when_needed(train_data):
+    from ggpt.train.data import WindowSet
+    from ggpt.train.loop import Draws
+
+    cfg = _cfg(train_data, chunks=2, accum=2, steps=3)
+    data = WindowSet(train_data, cfg.sampling)
+    inline, ahead = Draws(data, cfg, 0), Draws(data, cfg, 0, threads=2)
+    keys = [(s, m, w) for s in range(3) for m in range(2) for w in (2,)] + [(2, 1, 1)]  # last: windows changed
+    for key in keys:
+        a, b = inline.get(*key), ahead.get(*key)
+        assert torch.equal(a.coords, b.coords) and torch.equal(a.offsets, b.offsets)
+    assert ahead.ahead == {}  # nothing drawn past the last step
+    ahead.close()
+
+
+def test_a_deadline_ends_the_session_in_time_with_a_checkpoint_and_a_fitted_schedule(train_data, tmp_path,
+                                                                                    monkeypatch):
+    import time
+
+    monkeypatch.setattr("ggpt.train.loop.FIT_SKIP", 1)
+    monkeypatch.setattr("ggpt.train.loop.FIT_STEPS", 2)  # fitted after step 3, however busy the machine is
+    saved = []
+    start = time.time()
+    summary = train(_cfg(train_data, steps=10_000, warmup=50), tmp_path / "run", progress=False,
+                    deadline=start + 10, fit_schedule=True, on_save=lambda net, step: saved.append(step))
+    took = time.time() - start
+    state = torch.load(tmp_path / "run" / "last.pt", weights_only=False)
+    assert took < 10 + 10 and 3 <= summary["step"] < 10_000  # the last step and the save may run past it on a loaded machine
+    assert state["step"] == summary["step"] and saved[-1] == summary["step"]
+    assert 3 < state["config"]["steps"] < 10_000  # the cosine was fitted to the deadline
+    assert abs(state["config"]["steps"] - summary["step"]) <= max(3, 0.5 * summary["step"])
+
+
+def test_bf16_autocast_keeps_the_loss_of_float32(train_data):
+    from ggpt.model.ggpt_net import GGPTNet
+
+    prep = prepare_window(train_data / "000000", "vggt")
+    batch = sample_training_chunk(prep, "prior", torch.Generator().manual_seed(3), replace(SMALL, max_points=1500))
+    torch.manual_seed(0)
+    net = GGPTNet("tiny")
+    torch.nn.init.normal_(net.head[-1].weight, std=1e-2)
+    full, _ = batch_loss(net, batch, _cfg(train_data))
+    half, _ = batch_loss(net, batch, _cfg(train_data, amp="bf16"))
+    half, full = half.detach(), full.detach()
+    assert half.dtype == torch.float32 and float(half) != float(full)
+    assert math.isclose(float(half), float(full), rel_tol=5e-2, abs_tol=5e-3)
+
+
+def test_dev_reference_rows_are_cached_beside_the_x_s_they_came_from(train_data, tmp_path, monkeypatch):
+    import os
+    import shutil
+
+    from ggpt.train.loop import cached_reference_rows
+
+    xs = tmp_path / "xs_vggt.pt"
+    shutil.copyfile(train_data / "000000" / "xs_vggt.pt", xs)
+    calls = []
+
+    def fake(scene, sfm):
+        calls.append(1)
+        return {"auc5_prior": float(len(calls))}, torch.full((2, 3), float(len(calls)))
+
+    monkeypatch.setattr("ggpt.refine.bench.reference_rows", fake)
+    first = cached_reference_rows(None, None, xs)
+    again = cached_reference_rows(None, None, xs)
+    assert len(calls) == 1 and again[0] == first[0] and torch.equal(again[1], first[1])
+    assert (tmp_path / "reference_vggt.pt").is_file()
+    os.utime(xs, (1e9, 1e9))  # another X_s: computed again
+    assert cached_reference_rows(None, None, xs)[0] == {"auc5_prior": 2.0} and len(calls) == 2
