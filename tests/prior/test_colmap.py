@@ -159,7 +159,7 @@ def _check_against_gt(prior, gt, max_rot_deg: float) -> None:
 
 @pytest.fixture(scope="module")
 def sample_prior(sample):
-    return colmap.reconstruct(_images_only(sample))
+    return colmap.reconstruct(_images_only(sample), features="sift")  # the mechanics, at SIFT's speed
 
 
 def test_colmap_registers_the_sample_and_gets_rotations(sample, sample_prior):
@@ -184,7 +184,7 @@ def test_colmap_on_learned_features(sample):
 def test_colmap_starts_from_a_prior_focal(sample):
     """A given focal (EXIF) starts SfM there; it is refined, not fixed."""
     f0 = 0.9 * float(sample.gt.cameras.intrinsics[0, 0, 0])
-    prior, _ = colmap.reconstruct(_images_only(sample), prior_focal=f0)
+    prior, _ = colmap.reconstruct(_images_only(sample), prior_focal=f0, features="sift")
     f = float(prior.cameras.intrinsics[0, 0, 0])
     assert f != pytest.approx(f0, rel=1e-6) and abs(f / float(sample.gt.cameras.intrinsics[0, 0, 0]) - 1) < 0.05
 
@@ -197,10 +197,10 @@ def test_colmaps_own_log_is_quiet_unless_debugging(sample, capfd, caplog):
     glog = re.compile(r"^[IW]\d{8} ", re.M)  # glog's INFO / WARNING lines: I20261218 06:35:47.55 ...
     level = pycolmap.logging.minloglevel
     with caplog.at_level(logging.INFO, logger="ggpt.prior.colmap"):
-        colmap.predict(_images_only(sample))
+        colmap.predict(_images_only(sample), features="sift")
     assert not glog.search(capfd.readouterr().err) and pycolmap.logging.minloglevel == level
     with caplog.at_level(logging.DEBUG, logger="ggpt.prior.colmap"):  # ggpt -v: COLMAP says what it does
-        colmap.predict(_images_only(sample))
+        colmap.predict(_images_only(sample), features="sift")
     assert glog.search(capfd.readouterr().err) and pycolmap.logging.minloglevel == level
 
 
@@ -209,7 +209,7 @@ def test_colmap_holds_given_intrinsics_fixed(sample, per_view):
     K = sample.gt.cameras.intrinsics.clone()
     K[:, 0, 0] *= torch.tensor([1.03, 1.0, 0.99, 1.02]) if per_view else 1.03  # kept as given, not refined
     K = K if per_view else K[0]
-    prior = colmap.predict(_images_only(sample), intrinsics=K)
+    prior = colmap.predict(_images_only(sample), intrinsics=K, features="sift")
     assert torch.allclose(prior.cameras.intrinsics, K.expand(4, 3, 3), atol=1e-3)
     _check_against_gt(prior, sample.gt, max_rot_deg=3.0)
 
@@ -220,7 +220,7 @@ def test_colmap_places_a_left_out_view_by_pnp(sample, sample_prior, tmp_path):
 
     from ggpt.io.images import write_image
 
-    cfg = colmap.ColmapConfig()
+    cfg = colmap.ColmapConfig(features="sift")
     names = [f"{i:06d}.png" for i in range(4)]
     for i, name in enumerate(names):
         write_image(tmp_path / "images" / name, sample.views.images[i])
@@ -251,7 +251,7 @@ def test_a_folded_view_contradicts_its_pairs(sample, tmp_path):
 
     from ggpt.io.images import write_image
 
-    cfg = colmap.ColmapConfig()
+    cfg = colmap.ColmapConfig(features="sift")
     for i in range(4):
         write_image(tmp_path / "images" / f"{i:06d}.png", sample.views.images[i])
     views = sample.views.subset(list(range(4)))
@@ -281,7 +281,7 @@ def test_colmap_marks_a_view_without_matches_as_not_placed(sample, caplog):
     views = Views(torch.cat([sample.views.images[:3], noise]), sample.views.names[:3] + ["noise"],
                   sample.views.original_sizes[:3] + [sample.views.original_sizes[0]])
     with caplog.at_level(logging.WARNING, logger="ggpt.prior.colmap"):
-        prior, report = colmap.reconstruct(Scene(views))
+        prior, report = colmap.reconstruct(Scene(views), features="sift")
     assert report.unplaced == ["noise"] and report.registered == sample.views.names[:3]
     assert "could not place view(s) noise" in caplog.text and "not placed: noise" in prior.source
     assert prior.registered.tolist() == [True, True, True, False] and prior.unregistered() == [3]
@@ -292,7 +292,7 @@ def test_colmap_fails_clearly_when_nothing_registers():
     g = torch.Generator().manual_seed(1)
     views = Views(torch.rand(3, 64, 96, 3, generator=g), ["a", "b", "c"], [(96, 64)] * 3)
     with pytest.raises(ValidationError, match=r"registered 0 of 3 views.*a, b, c.*--prior vggt"):
-        colmap.predict(Scene(views, root="noise-scene"))
+        colmap.predict(Scene(views, root="noise-scene"), features="sift")
 
 
 def test_colmap_rejects_bad_options_and_intrinsics(sample):

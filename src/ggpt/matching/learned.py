@@ -41,7 +41,7 @@ WEIGHTS = {  # feature name -> (package, extractor file, matcher file)
 }
 SPARSE_MATCHERS = ("aliked", "disk", "xfeat", "sift")
 DEFAULT_MATCHER = "aliked"  # of the SfM stage: chosen on the dev splits (docs/learned-matching.md)
-DEFAULT_COLMAP_FEATURES = "sift"  # of the colmap prior (docs/learned-matching.md)
+DEFAULT_COLMAP_FEATURES = "aliked"  # of the colmap prior: chosen on dev hololens-8 (docs/learned-matching.md)
 
 
 @dataclass

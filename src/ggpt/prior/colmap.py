@@ -38,6 +38,7 @@ import torch
 from ggpt.geometry.camera import depth_to_world
 from ggpt.io.colmap import COLMAP_PIXEL_SHIFT, cam_from_world, intrinsics_from_colmap
 from ggpt.io.images import write_image
+from ggpt.matching.learned import DEFAULT_COLMAP_FEATURES
 from ggpt.prior._densify import DensifyConfig, densify_depth
 from ggpt.types import Cameras, Prior, Scene, ValidationError
 
@@ -55,7 +56,7 @@ class ColmapConfig:
     drop_contradictions: bool = True  # map again without verified pairs the model contradicts
     contradiction_min_matches: int = 30  # ... pairs with at least this many verified matches
     contradiction_share: float = 0.5  # ... of which fewer than this share agree with the model
-    features: str = "sift"  # "sift" (COLMAP's exhaustive matching) or a learned matcher (ggpt.matching.learned)
+    features: str = DEFAULT_COLMAP_FEATURES  # "sift" (COLMAP's exhaustive matching) or a learned matcher
     prior_focal: float | None = None  # a focal (px, working size) to start from and refine, e.g. from EXIF
     max_features: int = 8192  # SIFT keypoints per view (COLMAP's default)
     sift_contrast: float = 0.01  # OpenCV contrastThreshold (0.02 / 3 layers = COLMAP's peak threshold 0.0067)
