@@ -45,9 +45,8 @@ class SfMConfig:
     ba_retries: int = 2
     retry_min_views: int = 12
     max_held_back: float = 0.25
-    # with this depth relief ((q90 - q10) / q50 of the anchors' depths) BA is well posed: the focal is refined
-    # and the trust region is wider; on shallow smooth objects the focal trades with pose
-    # (docs/decisions.md#depth-relief-gate)
+    # with this depth relief ((q90 - q10) / q50 of the anchors' depths) BA is well posed: focal refined, wider
+    # trust region; on shallow smooth objects the focal trades with pose (docs/decisions.md#depth-relief-gate)
     deep_min_relief: float = 0.4
     # ... and only at fields of view at least this wide: narrower, the focal trades with the distance to the
     # scene (docs/decisions.md#narrow-field-of-view)
