@@ -37,7 +37,7 @@ def sampson_px(pa, pb, cams, i, k):
     return ((b * Fa).sum(1).abs() / (Fa[:, 0] ** 2 + Fa[:, 1] ** 2 + Fb[:, 0] ** 2 + Fb[:, 1] ** 2).sqrt()).numpy()
 
 
-# verified matches of sample views 0 and 1 at 518 px (measured 2026-12-23: aliked 507, xfeat 549, sift 43)
+# bounds on the verified matches of sample views 0 and 1 at 518 px (counts in docs/learned-matching.md)
 KNOWN = {"aliked": (350, 700), "xfeat": (350, 800), "sift": (20, 120)}
 
 

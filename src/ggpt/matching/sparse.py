@@ -29,7 +29,6 @@ from torch import Tensor
 
 from ggpt.geometry.camera import project
 
-log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -124,11 +123,18 @@ def consistent_matches(fa: Features, fb: Features, config: SparseConfig = Sparse
     pairs = mutual_ratio_matches(fa.descriptors, fb.descriptors, config.ratio)
     if len(pairs) < 8:
         return empty, empty
-    pa, pb = fa.keypoints[pairs[:, 0]], fb.keypoints[pairs[:, 1]]
+    return fundamental_inliers(fa.keypoints[pairs[:, 0]], fb.keypoints[pairs[:, 1]], config.ransac_px)
+
+
+def fundamental_inliers(pa: np.ndarray, pb: np.ndarray, ransac_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """The matches (M, 2) + (M, 2) that one fundamental matrix (OpenCV MAGSAC++) explains; empty below 8."""
+    empty = np.zeros((0, 2), np.float32)
+    if len(pa) < 8:
+        return empty, empty
     try:
-        F, mask = cv2.findFundamentalMat(pa, pb, cv2.USAC_MAGSAC, config.ransac_px, 0.999, 10000)
+        F, mask = cv2.findFundamentalMat(pa, pb, cv2.USAC_MAGSAC, ransac_px, 0.999, 10000)
     except cv2.error as exc:  # MAGSAC asserts on degenerate samples (all matches on one plane)
-        log.debug("fundamental matrix failed (%d matches): %s", len(pa), str(exc).strip().splitlines()[-1])
+        logging.getLogger(__name__).debug("fundamental matrix failed (%d matches): %s", len(pa), str(exc).strip().splitlines()[-1])
         return empty, empty
     if F is None or mask is None:
         return empty, empty
