@@ -198,8 +198,8 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
     def evidence():
         if learned_evidence is not None and config.acceptance.evidence_matcher == config.learned_anchors:
             return learned_evidence  # held out of BA, so independent of it
-        pairs = None if len(included) <= config.evidence_all_pairs_up_to else _unordered(matches, included)
-        return sparse_evidence(views.images, included, pairs, config.acceptance.evidence_matcher)
+        return sparse_evidence(views.images, included, _evidence_pairs(matches, included, config),
+                               config.acceptance.evidence_matcher)
 
     accepted, reason, numbers = accept_ba(heldout, prior.cameras, ba.cameras, included, acceptance,
                                           evidence=evidence, origin=origin, held=weak)
@@ -233,11 +233,18 @@ def _learned_tracks(views: Views, matches: Matches, included: list[int], config:
         return None
     from ggpt.matching.learned import verified_matches
 
-    pairs = None if len(included) <= config.evidence_all_pairs_up_to else _unordered(matches, included)
-    if pairs is None:
-        pairs = [(a, b) for i, a in enumerate(included) for b in included[i + 1:]]
-    found = verified_matches(views.images, pairs, config.learned_anchors)
+    found = verified_matches(views.images, _evidence_pairs(matches, included, config), config.learned_anchors)
     return join_tracks(found, len(views))
+
+
+def _evidence_pairs(matches: Matches, included: list[int], config: SfMConfig) -> list[tuple[int, int]]:
+    """The pairs (a < b) sparse evidence is matched on: all of ``included`` up to
+    ``config.evidence_all_pairs_up_to`` views, else the dense matcher's pairs."""
+    if len(included) > config.evidence_all_pairs_up_to:
+        selected = _unordered(matches, included)
+        if selected is not None:
+            return selected
+    return [(a, b) for i, a in enumerate(included) for b in included[i + 1:]]
 
 
 def focal_is_free(cameras: Cameras, views: list[int], relief: float, config: SfMConfig) -> tuple[bool, str]:
