@@ -120,3 +120,80 @@ def test_join_tracks_matches_its_slow_twin():
                          for v in range(n) if tr.visible[r, v]) for r in range(len(tr)))
     assert fast == _slow_tracks(matches, n) and len(fast) > 0
     assert bool((tr.visible.sum(1) >= 2).all())
+
+
+@needs_weights
+def test_the_prior_band_drops_matches_before_magsac(sample):
+    """A keep-test that rejects one image half leaves only matches of the other half, and one that
+    rejects all leaves no pair; the matcher's own matches are computed once for all three calls."""
+    images = sample.views.images
+    every = L.verified_matches(images, [(0, 1)], "xfeat")[(0, 1)]
+    left = L.verified_matches(images, [(0, 1)], "xfeat", keep=lambda a, b, pa, pb: pa[:, 0] < 259)[(0, 1)]
+    none = L.verified_matches(images, [(0, 1)], "xfeat", keep=lambda a, b, pa, pb: np.zeros(len(pa), bool))
+    assert bool((left[0][:, 0] < 259).all()) and 0 < len(left[0]) < len(every[0])
+    assert none == {}
+
+
+def _prior_from(scene, turn_deg=0.0):
+    """The scene's true cameras as a prior, view 1 tilted about its x axis by ``turn_deg``."""
+    from dataclasses import replace
+
+    import math
+
+    cams = scene.gt.cameras
+    E = cams.extrinsics.clone()
+    c, s = math.cos(math.radians(turn_deg)), math.sin(math.radians(turn_deg))
+    Rx = torch.tensor([[1, 0, 0], [0, c, -s], [0, s, c]], dtype=E.dtype)
+    E[1, :3, :] = Rx @ E[1, :3, :]
+    return replace(scene.prior, cameras=replace(cams, extrinsics=E))
+
+
+@needs_weights
+def test_learned_tracks_keep_to_the_prior_band_and_near_pairs(sample, monkeypatch):
+    """Under the true cameras a 2-deg band keeps most matches; with view 1 tilted by 10 deg in the
+    prior its pairs lose them; and a pair angle under any pair's keeps no pair at all."""
+    import ggpt.sfm.pipeline as SP
+    from ggpt.sfm import SfMConfig
+
+    views, n = sample.views, len(sample.views)
+    cfg = SfMConfig(learned_anchors="xfeat", learned_band_deg=2.0)
+    true = SP._learned_tracks(views, sample.gt.cameras, None, list(range(n)), cfg)
+    turned = SP._learned_tracks(views, _prior_from(sample, 10.0).cameras, None, list(range(n)), cfg)
+    assert int(true.visible[:, 1].sum()) > 100
+    assert int(turned.visible[:, 1].sum()) < 0.2 * int(true.visible[:, 1].sum())
+    asked = []
+    real = L.verified_matches
+    monkeypatch.setattr(L, "verified_matches", lambda images, pairs, *a, **k: asked.append(pairs) or real(images, pairs, *a, **k))
+    axes = sample.gt.cameras.R[:, 2].double()
+    closest = min(float(torch.rad2deg(torch.arccos((axes[a] @ axes[b]).clamp(-1, 1))))
+                  for a in range(n) for b in range(a + 1, n))
+    none = SP._learned_tracks(views, sample.gt.cameras, None, list(range(n)),
+                              SfMConfig(learned_anchors="xfeat", learned_max_pair_angle_deg=closest * 0.9))
+    assert asked == [[]] and len(none) == 0
+
+
+def test_learned_tracks_start_from_their_triangulation():
+    """With exact cameras the DLT start is the true point; a track the cameras see behind them
+    keeps its prior point."""
+    from dataclasses import replace
+
+    from ggpt.sfm.bench import synthetic_tracks
+    from ggpt.sfm.pipeline import _learned_start
+    from ggpt.sfm.tracks import Tracks
+    from ggpt.types import Prior
+
+    X, uv, vis, cams = synthetic_tracks(num_points=200, noise_px=0.0)
+    m, n = len(X), len(cams)
+    anchor = vis.float().argmax(1)
+    pix = uv.clone()
+    pix[~vis] = -1
+    tracks = Tracks(pix, vis, anchor, pix[torch.arange(m), anchor].round().long().clamp(min=0))
+    points = torch.zeros(n, cams.height, cams.width, 3)
+    prior = Prior(points=points, conf=torch.ones(n, cams.height, cams.width), cameras=cams)
+    start = _learned_start(prior, tracks, "dlt")
+    assert torch.allclose(start.double(), X.double(), atol=1e-3)
+    assert bool((_learned_start(prior, tracks, "prior") == 0).all())
+    flipped = replace(cams, extrinsics=cams.extrinsics.clone())
+    flipped.extrinsics[:, :3, :] *= -1  # every point behind every camera, same projections
+    behind = _learned_start(replace(prior, cameras=flipped), tracks, "dlt")
+    assert bool((behind == 0).all())

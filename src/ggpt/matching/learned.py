@@ -24,6 +24,7 @@ import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import torch
@@ -246,9 +247,9 @@ def _sift(image: Tensor, max_keypoints: int) -> SparseFeatures:
 
 _SHARED: dict[tuple, SparseMatcher] = {}
 _FEATURES: "OrderedDict[tuple, SparseFeatures]" = OrderedDict()
-_VERIFIED: "OrderedDict[tuple, tuple[np.ndarray, np.ndarray]]" = OrderedDict()
+_MATCHED: "OrderedDict[tuple, tuple[np.ndarray, np.ndarray]]" = OrderedDict()
 CACHE_VIEWS = 256  # features kept for the process (about 1 MB a view at 2048 keypoints)
-CACHE_PAIRS = 4096  # verified pairs kept (a few KB each)
+CACHE_PAIRS = 4096  # matched pairs kept (a few KB each)
 
 
 def shared_matcher(name: str, device: str = "cpu") -> SparseMatcher:
@@ -277,35 +278,52 @@ def cached_features(matcher: SparseMatcher, image: Tensor) -> SparseFeatures:
     return feats
 
 
-def verified_matches(images: Tensor, pairs: list[tuple[int, int]], matcher: str = "aliked", device: str = "cpu",
-                     ransac_px: float = 1.5, min_matches: int = 8) -> dict[tuple[int, int], tuple[np.ndarray, np.ndarray]]:
-    """Matches of view pairs that agree with one fundamental matrix (MAGSAC++), cached per image pair.
+def raw_matches(images: Tensor, pairs: list[tuple[int, int]], matcher: str = "aliked", device: str = "cpu"
+                ) -> dict[tuple[int, int], tuple[np.ndarray, np.ndarray]]:
+    """The matcher's matches of view pairs before any geometric check, cached per image pair.
 
-    Args:
-        images: (N, H, W, 3) RGB in [0, 1]; pairs: (a, b) view indices.
     Returns:
-        {(a, b): (pixels in a (M, 2), pixels in b (M, 2))} float32, for pairs with at least
-        ``min_matches`` consistent matches.
+        {(a, b): (pixels in a (M, 2), pixels in b (M, 2))} float32 for every pair asked for.
     """
     m = shared_matcher(matcher, device)
-    keys = {}
-    out = {}
+    keys, out = {}, {}
     size = (images.shape[2], images.shape[1])
     for a, b in pairs:
         for v in (a, b):
             if v not in keys:
                 keys[v] = image_key(images[v])
-        ck = (matcher, keys[a], keys[b], ransac_px)
-        if ck not in _VERIFIED:
+        ck = (matcher, keys[a], keys[b])
+        if ck not in _MATCHED:
             fa, fb = cached_features(m, images[a]), cached_features(m, images[b])
             idx, _ = m.match(fa, fb, size, size)
-            _VERIFIED[ck] = fundamental_inliers(fa.keypoints[idx[:, 0]].numpy(), fb.keypoints[idx[:, 1]].numpy(),
-                                                ransac_px)
-            while len(_VERIFIED) > CACHE_PAIRS:
-                _VERIFIED.popitem(last=False)
+            _MATCHED[ck] = (fa.keypoints[idx[:, 0]].numpy(), fb.keypoints[idx[:, 1]].numpy())
+            while len(_MATCHED) > CACHE_PAIRS:
+                _MATCHED.popitem(last=False)
         else:
-            _VERIFIED.move_to_end(ck)
-        pa, pb = _VERIFIED[ck]
+            _MATCHED.move_to_end(ck)
+        out[(a, b)] = _MATCHED[ck]
+    return out
+
+
+def verified_matches(images: Tensor, pairs: list[tuple[int, int]], matcher: str = "aliked", device: str = "cpu",
+                     ransac_px: float = 1.5, min_matches: int = 8, keep: Callable | None = None
+                     ) -> dict[tuple[int, int], tuple[np.ndarray, np.ndarray]]:
+    """Matches of view pairs that agree with one fundamental matrix (MAGSAC++).
+
+    Args:
+        images: (N, H, W, 3) RGB in [0, 1]; pairs: (a, b) view indices.
+        keep: ``keep(a, b, pa, pb)`` -> (M,) bool, the matches to verify (default all): a check
+            against the prior's geometry goes before MAGSAC, so that a fold cannot win its vote.
+    Returns:
+        {(a, b): (pixels in a (M, 2), pixels in b (M, 2))} float32, for pairs with at least
+        ``min_matches`` consistent matches.
+    """
+    out = {}
+    for (a, b), (pa, pb) in raw_matches(images, pairs, matcher, device).items():
+        if keep is not None and len(pa):
+            mask = np.asarray(keep(a, b, pa, pb), dtype=bool)
+            pa, pb = pa[mask], pb[mask]
+        pa, pb = fundamental_inliers(pa, pb, ransac_px)
         if len(pa) >= min_matches:
             out[(a, b)] = (pa, pb)
     return out

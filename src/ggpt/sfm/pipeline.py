@@ -59,6 +59,12 @@ class SfMConfig:
     evidence_all_pairs_up_to: int = 32
     learned_anchors: str | None = None  # learned matcher whose multi-view tracks join BA's anchors (None: off)
     learned_heldout_every: int = 5  # every k-th learned track is held out: the acceptance test's evidence
+    # learned matches only between views whose prior optical axes are at most this far apart: opposite sides of
+    # a symmetric body match each other's mirror image (docs/learned-matching.md#prior-guided-tracks)
+    learned_max_pair_angle_deg: float = 180.0
+    # ... and within this view angle of the prior's epipolar line, before MAGSAC (0: no band)
+    learned_band_deg: float = 0.0
+    learned_start: str = "prior"  # a learned track's BA point: "prior" (its anchor's prior point) or "dlt"
 
 
 def excluded_views(matches: Matches, m_dlt: Tensor, min_matches: int = 1) -> list[int]:
@@ -154,7 +160,7 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
     tracks = _tracks(matches, m_ba, anchor_view, anchor_pixel, config)
     held_view, held_pixel = held_out_pixels(eligible, anchor_view, anchor_pixel, config.heldout_per_view)
     heldout = _tracks(matches, m_ba, held_view, held_pixel, config)
-    learned = _learned_tracks(views, matches, included, config)
+    learned = _learned_tracks(views, prior.cameras, matches, included, config)
     learned_evidence, report = None, {}
     if learned is not None:
         in_ba, out_ba = split_held_out(learned, config.learned_heldout_every)
@@ -178,7 +184,8 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
     init = prior.points[anchor_view, anchor_pixel[:, 1], anchor_pixel[:, 0]]
     relief = depth_relief(init, anchor_view, prior.cameras, included)
     if learned is not None:
-        init = torch.cat([init, sample_points(prior.points, tracks.subset(torch.arange(n_dense, len(tracks))))])
+        init = torch.cat([init, _learned_start(prior, tracks.subset(torch.arange(n_dense, len(tracks))),
+                                               config.learned_start)])
     report["ba_depth_relief"] = relief
     free, why = focal_is_free(prior.cameras, included, relief, config)
     sigma = shallow_focal_prior(prior.cameras, included, relief, config)
@@ -227,14 +234,48 @@ def _adjust(views: Views, prior: Prior, matches: Matches, m_ba: Tensor, included
     return ba.cameras, {**report, "ba_decision": "accepted", "ba_reason": reason}
 
 
-def _learned_tracks(views: Views, matches: Matches, included: list[int], config: SfMConfig) -> Tracks | None:
-    """Tracks of the learned matcher ``config.learned_anchors`` over the included views (None: off)."""
+def _learned_tracks(views: Views, cameras: Cameras, matches: Matches, included: list[int],
+                    config: SfMConfig) -> Tracks | None:
+    """Tracks of the learned matcher ``config.learned_anchors`` over the included views (None: off),
+    from the pairs and within the band around the prior's epipolar geometry that ``config`` allows."""
     if not config.learned_anchors:
         return None
     from ggpt.matching.learned import verified_matches
+    from ggpt.sfm.acceptance import symmetric_epipolar_distance
+    from ggpt.sfm.triangulation import fundamental_matrices
 
-    found = verified_matches(views.images, _evidence_pairs(matches, included, config), config.learned_anchors)
+    axes = cameras.R[:, 2].double()  # optical axes in the world frame
+    limit = math.cos(math.radians(config.learned_max_pair_angle_deg))
+    pairs = [(a, b) for a, b in _evidence_pairs(matches, included, config) if float(axes[a] @ axes[b]) >= limit]
+    keep = None
+    if config.learned_band_deg > 0:
+        F = fundamental_matrices(cameras)
+        band = math.tan(math.radians(config.learned_band_deg))
+
+        def keep(a: int, b: int, pa, pb) -> Tensor:
+            d = symmetric_epipolar_distance(torch.from_numpy(pa).double(), torch.from_numpy(pb).double(), F[a, b])
+            return d <= band * float(cameras.intrinsics[[a, b], 0, 0].double().mean())
+    found = verified_matches(views.images, pairs, config.learned_anchors, keep=keep)
     return join_tracks(found, len(views))
+
+
+def _learned_start(prior: Prior, tracks: Tracks, how: str) -> Tensor:
+    """(M, 3) BA starting points of learned tracks: the prior's point at the anchor, or ("dlt") the
+    tracks triangulated under the prior's cameras where that succeeds in front of them."""
+    start = sample_points(prior.points, tracks)
+    if how == "prior" or not len(tracks):
+        return start
+    if how != "dlt":
+        raise ValidationError(f"SfMConfig.learned_start: {how!r} is not 'prior' or 'dlt'")
+    from ggpt.sfm.triangulation import reprojection_errors
+
+    proj = prior.cameras.proj.double()
+    X = triangulate_dlt(tracks.pixels.double(), tracks.visible, proj, dtype=torch.float64)
+    ok = torch.isfinite(X).all(1)
+    _, z = reprojection_errors(torch.where(ok[:, None], X, torch.zeros_like(X)), tracks.pixels.double(),
+                               tracks.visible, proj)
+    ok &= ((z > 0) | ~tracks.visible).all(1)
+    return torch.where(ok[:, None], X.to(start.dtype), start)
 
 
 def _evidence_pairs(matches: Matches, included: list[int], config: SfMConfig) -> list[tuple[int, int]]:
