@@ -61,10 +61,12 @@ class SfMConfig:
     learned_heldout_every: int = 5  # every k-th learned track is held out: the acceptance test's evidence
     # learned matches only between views whose prior optical axes are at most this far apart: opposite sides of
     # a symmetric body match each other's mirror image (docs/learned-matching.md#prior-guided-tracks)
-    learned_max_pair_angle_deg: float = 180.0
+    learned_max_pair_angle_deg: float = 60.0
     # ... and within this view angle of the prior's epipolar line, before MAGSAC (0: no band)
-    learned_band_deg: float = 0.0
-    learned_start: str = "prior"  # a learned track's BA point: "prior" (its anchor's prior point) or "dlt"
+    learned_band_deg: float = 2.0
+    # a learned track's BA point: "dlt" (triangulated under the round's cameras) or "prior" (its anchor's prior
+    # point, which a ring prior puts tens of pixels off the other views' matches)
+    learned_start: str = "dlt"
 
 
 def excluded_views(matches: Matches, m_dlt: Tensor, min_matches: int = 1) -> list[int]:
