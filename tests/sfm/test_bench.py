@@ -1,5 +1,6 @@
 import json
 
+import pytest
 import torch
 
 from ggpt.io.scene import write_scene
@@ -57,3 +58,18 @@ def test_bench_scenes_report_na_not_zero_without_ground_truth_depth(tmp_path):
                 "xs_completeness_1cm"):
         assert row[key] is None, key
     assert row["pose_auc5_ba"] is not None and row["xs_pixel_coverage"] > 0  # what needs no depth is measured
+
+
+def test_a_setting_reaches_the_nested_option_it_names_with_the_fields_type():
+    from ggpt.sfm.bench import with_setting
+    from ggpt.sfm.pipeline import SfMConfig
+
+    cfg = with_setting(SfMConfig(), "acceptance.veto_by_sparse=false")
+    cfg = with_setting(with_setting(cfg, "learned_band_deg=3"), "learned_anchors=aliked")
+    assert cfg.acceptance.veto_by_sparse is False and cfg.learned_band_deg == 3.0 and cfg.learned_anchors == "aliked"
+    assert with_setting(cfg, "learned_anchors=none").learned_anchors is None
+    assert with_setting(cfg, "ba.max_iterations=7").ba.max_iterations == 7
+    for bad, says in (("ba.nope=1", "no field 'nope'"), ("learned_band_deg=wide", "takes a number"),
+                      ("run_ba=maybe", "true or false"), ("learned_band_deg", "KEY=VALUE")):
+        with pytest.raises(SystemExit, match=says):
+            with_setting(cfg, bad)

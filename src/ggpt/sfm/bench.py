@@ -176,6 +176,41 @@ def bench_ba_synthetic(num_views: int = 8, width: int = 518, height: int = 388, 
     return out
 
 
+def with_setting(config, text: str):
+    """``config`` with one ``KEY=VALUE`` set; KEY is a dotted field path (``ba.rotation_prior_deg``), VALUE
+    is parsed as the field's current type (``none`` clears an optional field)."""
+    import dataclasses
+
+    key, sep, value = text.partition("=")
+    if not sep:
+        raise SystemExit(f"--set {text!r}: expected KEY=VALUE, e.g. ba.rotation_prior_deg=2")
+    head, _, rest = key.partition(".")
+    names = [f.name for f in dataclasses.fields(config)]
+    if head not in names:
+        raise SystemExit(f"--set {text!r}: {type(config).__name__} has no field {head!r} (fields: {', '.join(names)})")
+    current = getattr(config, head)
+    if rest:
+        if not dataclasses.is_dataclass(current):
+            raise SystemExit(f"--set {text!r}: {head!r} is not a group of options")
+        return dataclasses.replace(config, **{head: with_setting(current, f"{rest}={value}")})
+    if value.lower() == "none":
+        new = None
+    elif isinstance(current, bool):
+        if value.lower() not in ("true", "false", "1", "0"):
+            raise SystemExit(f"--set {text!r}: {head} takes true or false")
+        new = value.lower() in ("true", "1")
+    elif isinstance(current, (int, float)):
+        try:
+            new = type(current)(float(value)) if isinstance(current, float) else int(value)
+        except ValueError:
+            raise SystemExit(f"--set {text!r}: {head} takes a number") from None
+    elif isinstance(current, tuple):
+        new = tuple(v for v in value.split(",") if v)
+    else:
+        new = value
+    return dataclasses.replace(config, **{head: new})
+
+
 def markdown_table(rows: dict[str, dict[str, float]]) -> str:
     """Rows of name -> {metric: value} as a markdown table (``ggpt.eval.table``)."""
     from ggpt.eval.table import markdown_table as table
@@ -211,6 +246,8 @@ def run_bench(args) -> int:
         if (args.matcher or DEFAULT_MATCHER) != "sift":  # learned tracks anchor BA and judge it
             name = args.matcher or DEFAULT_MATCHER
             cfg = replace(cfg, learned_anchors=name, acceptance=replace(cfg.acceptance, evidence_matcher=name))
+        for setting in args.set:
+            cfg = with_setting(cfg, setting)
         if args.shift_search:
             match = match.with_shift_search(args.shift_search)
         scenes = bench_scenes(args.data, cfg, args.width, match)
@@ -346,4 +383,8 @@ def register_bench(sub) -> None:
     p.add_argument("--shallow-focal-prior", type=float, default=0.0, metavar="SIGMA",
                    help="refine the focal under a prior of this relative std where the depth relief alone would "
                         "fix it (SfMConfig.shallow_focal_prior; 0: fixed, the default)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="any SfMConfig option, as a dotted path, after --matcher: e.g. ba.rotation_prior_deg=2, "
+                        "acceptance.veto_by_sparse=false, learned_band_deg=0 (repeatable; for tuning on --data of "
+                        "a dev split)")
     p.set_defaults(func=run_bench)
