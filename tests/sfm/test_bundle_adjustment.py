@@ -130,8 +130,40 @@ def test_without_the_means_for_a_focal_prior_the_focal_stays_fixed_and_the_log_s
     tracks, points = _ba_inputs(room)
     prior_cams = perturb_cameras(room.cameras, rot_deg=1.0, trans=0.05)
     prior_cams.intrinsics[:, :2, :2] *= 1.02
-    monkeypatch.setattr(ba, "_can_take_focal_prior", lambda pycolmap: False)
+    monkeypatch.setattr(ba, "_can_take_prior", lambda pycolmap: False)
     res = bundle_adjust(prior_cams, points, tracks, config=BAConfig(focal_prior=0.01))
     assert res.converged and not res.info["refine_focal"] and res.info["focal_prior"] == 0.0
     assert torch.allclose(res.cameras.intrinsics[:, 0, 0], prior_cams.intrinsics[:, 0, 0].mean().expand(4))
     assert "cannot take a prior on the focal" in caplog.text
+
+
+def test_a_rotation_prior_holds_the_views_as_tightly_as_it_is_told(room):
+    """Tight, BA keeps every rotation at its start; loose, it corrects them as freely as without it."""
+    tracks, points = _ba_inputs(room)
+    start = perturb_cameras(room.cameras, rot_deg=1.0, trans=0.0)
+
+    def adjusted(sigma):
+        return bundle_adjust(start, points, tracks, config=BAConfig(rotation_prior_deg=sigma, refine_focal=False)).cameras
+
+    free, loose, tight = (camera_errors(adjusted(s), room.cameras)["rel_rot_deg"] for s in (0.0, 5.0, 1e-3))
+    assert free < 0.1 and loose < 1.5 * free + 0.02
+    assert camera_errors(adjusted(1e-3), start)["rel_rot_deg"] < 0.05 < camera_errors(start, room.cameras)["rel_rot_deg"]
+    assert tight > 0.5 * camera_errors(start, room.cameras)["rel_rot_deg"]
+
+
+def test_the_rotation_prior_residual_is_its_formula():
+    """The slow twin: 2 (q - q0) / sigma (radians) on the quaternion, nothing on the translation."""
+    import numpy as np
+
+    pytest.importorskip("pyceres")
+    from ggpt.sfm.bundle_adjustment import _rotation_prior_cost
+
+    p0 = np.array([0.1, -0.2, 0.05, 0.97, 1.0, 2.0, 3.0])
+    p = p0 + np.array([0.01, 0.0, -0.02, 0.0, 5.0, 5.0, 5.0])
+    cost = _rotation_prior_cost(p0, 2.0)
+    res, jac = np.zeros(4), [np.zeros(28)]
+    assert cost.Evaluate([p], res, jac)
+    w = 2 / np.radians(2.0)
+    assert np.allclose(res, w * (p - p0)[:4])
+    J = jac[0].reshape(4, 7)
+    assert np.allclose(J[:, :4], w * np.eye(4)) and not J[:, 4:].any()

@@ -52,6 +52,9 @@ class BAConfig:
     # with refine_focal: relative std of a Gaussian prior on each focal at its start (0: none); the SfM
     # stage sets it where the surface is too shallow to observe the focal (``SfMConfig.shallow_focal_prior``)
     focal_prior: float = 0.0
+    # std (deg) of a Gaussian prior on each adjusted view's rotation at its start (0: none): with two-view
+    # tracks at a narrow field of view, rotation trades with translation (docs/learned-matching.md#rotation-prior)
+    rotation_prior_deg: float = 0.0
     loss_scale_px: float = 1.0  # Cauchy scale of L_r, in pixels of reprojection error (module docstring)
     # looser than Ceres' default: several times faster at the same pose AUC and camera errors
     # (docs/decisions.md#ba-function-tolerance)
@@ -131,28 +134,64 @@ def _focal_prior_cost(f0: tuple[float, ...], idx: tuple[int, ...], sigma: float,
     return _FocalPrior()
 
 
-def _adjuster(opts, ba_config, rec, config: BAConfig, focal0: dict[int, tuple[float, ...]], keep: list):
+def _rotation_prior_cost(p0: np.ndarray, sigma_deg: float):
+    """A Ceres cost function of one pose block (pycolmap's Rigid3d params: quaternion x, y, z, w, then
+    the translation): four residuals (q - q0) / (sigma / 2), so that a turn of sigma costs about one."""
+    import pyceres
+
+    w = 2.0 / np.radians(sigma_deg)
+    start, size = np.array(p0, dtype=np.float64), len(p0)
+
+    class _RotationPrior(pyceres.CostFunction):
+        def __init__(self) -> None:
+            super().__init__()
+            self.set_num_residuals(4)
+            self.set_parameter_block_sizes([size])
+
+        def Evaluate(self, parameters, residuals, jacobians):  # noqa: N802 (Ceres' name)
+            for j in range(4):
+                residuals[j] = w * (parameters[0][j] - start[j])
+            if jacobians is not None and jacobians[0] is not None:
+                jacobians[0][:] = 0.0  # row-major (residuals, parameters)
+                for j in range(4):
+                    jacobians[0][j * size + j] = w
+            return True
+
+    return _RotationPrior()
+
+
+def _adjuster(opts, ba_config, rec, config: BAConfig, focal0: dict[int, tuple[float, ...]], keep: list,
+              rotations0: list = ()):
     """pycolmap's default bundle adjuster, with ``config.focal_prior`` on every camera's focal
-    (centred at ``focal0``, by camera id). The cost objects go into ``keep``: Ceres does not own
+    (centred at ``focal0``, by camera id) and ``config.rotation_prior_deg`` on every rotation in
+    ``rotations0`` ((start, the pose's parameter block) pairs). The cost objects go into ``keep``: Ceres does not own
     them, so they must outlive the solve."""
     import pycolmap
 
-    if not (config.refine_focal and config.focal_prior > 0):
+    focal = config.refine_focal and config.focal_prior > 0
+    if not (focal or config.rotation_prior_deg > 0):
         return pycolmap.create_default_bundle_adjuster(opts, ba_config, rec)
     import pyceres  # noqa: F401 (registers ceres::Problem, the type of ``adjuster.problem``)
 
     adjuster = pycolmap.create_default_ceres_bundle_adjuster(opts, ba_config, rec)
-    for cam_id, f0 in focal0.items():
+    for q0, block in rotations0 if config.rotation_prior_deg > 0 else ():
+        problem = adjuster.problem  # a held or gauge-fixed pose is constant: Ceres asks it for no Jacobian
+        if problem.has_parameter_block(block) and not problem.is_parameter_block_constant(block):
+            cost = _rotation_prior_cost(q0, config.rotation_prior_deg)
+            keep.append(cost)
+            adjuster.problem.add_residual_block(cost, None, [block])
+    for cam_id, f0 in focal0.items() if focal else ():
         camera = rec.camera(cam_id)
         params = camera.params
         if adjuster.problem.has_parameter_block(params):
             cost = _focal_prior_cost(f0, tuple(camera.focal_length_idxs()), config.focal_prior, len(params))
             keep.append(cost)
             adjuster.problem.add_residual_block(cost, None, [params])
+    keep.append(adjuster)  # its problem refers to the costs above: both live until the last pass is read
     return adjuster
 
 
-def _can_take_focal_prior(pycolmap) -> bool:
+def _can_take_prior(pycolmap) -> bool:
     """Whether a focal prior can be added: pycolmap 4.x's Ceres adjuster and pyceres are both there."""
     import importlib.util
 
@@ -243,14 +282,20 @@ def bundle_adjust(cameras: Cameras, points: Tensor, tracks: Tracks, views: list[
     if num_tracks < config.min_tracks:
         return _failed(cameras, f"only {num_tracks} tracks seen in >= 2 views (need {config.min_tracks})",
                        num_tracks, num_obs)
-    if config.refine_focal and config.focal_prior > 0 and not _can_take_focal_prior(pycolmap):
+    if config.refine_focal and config.focal_prior > 0 and not _can_take_prior(pycolmap):
         log.warning("BA: this pycolmap (%s) or a missing pyceres cannot take a prior on the focal; the focal "
                     "stays fixed", getattr(pycolmap, "__version__", "?"))
         config = replace(config, refine_focal=False)
+    if config.rotation_prior_deg > 0 and not _can_take_prior(pycolmap):
+        log.warning("BA: this pycolmap (%s) or a missing pyceres cannot take a prior on the rotations; BA runs "
+                    "without it", getattr(pycolmap, "__version__", "?"))
+        config = replace(config, rotation_prior_deg=0.0)
     opts = ba_options(config)
     focal0 = {int(cam_id): tuple(float(cam.params[j]) for j in cam.focal_length_idxs())
               for cam_id, cam in rec.cameras.items()}
     costs: list = []
+    rotations0 = [(np.array(p), p) for p in (rec.frame(rec.image(i + 1).frame_id).rig_from_world.params
+                                            for i in views)]
     t0 = time.perf_counter()
     init, iterations = float("nan"), 0
     held = sorted(set(held) & set(views))
@@ -263,7 +308,7 @@ def bundle_adjust(cameras: Cameras, points: Tensor, tracks: Tracks, views: list[
             ba_config.set_constant_rig_from_world_pose(rec.image(i + 1).frame_id)
         if not held:
             ba_config.fix_gauge(getattr(pycolmap.BundleAdjustmentGauge, gauge))
-        summary = _ceres_summary(_adjuster(opts, ba_config, rec, config, focal0, costs).solve())
+        summary = _ceres_summary(_adjuster(opts, ba_config, rec, config, focal0, costs, rotations0).solve())
         init = float(summary.initial_cost) if k == 0 else init
         iterations += int(summary.num_successful_steps + summary.num_unsuccessful_steps)
     t_solve = time.perf_counter() - t0
