@@ -52,8 +52,8 @@ class BAConfig:
     # with refine_focal: relative std of a Gaussian prior on each focal at its start (0: none); the SfM
     # stage sets it where the surface is too shallow to observe the focal (``SfMConfig.shallow_focal_prior``)
     focal_prior: float = 0.0
-    # std (deg) of a Gaussian prior on each adjusted view's rotation at its start (0: none): with two-view
-    # tracks at a narrow field of view, rotation trades with translation (docs/learned-matching.md#rotation-prior)
+    # std (deg) of a Gaussian prior on each adjusted view's rotation at its start (0: none). Off: it helps rings
+    # but shrinks wrong turns on objects under the trust region (docs/learned-matching.md#rotation-prior)
     rotation_prior_deg: float = 0.0
     loss_scale_px: float = 1.0  # Cauchy scale of L_r, in pixels of reprojection error (module docstring)
     # looser than Ceres' default: several times faster at the same pose AUC and camera errors
