@@ -201,7 +201,7 @@ def with_setting(config, text: str):
         new = value.lower() in ("true", "1")
     elif isinstance(current, (int, float)):
         try:
-            new = type(current)(float(value)) if isinstance(current, float) else int(value)
+            new = float(value) if isinstance(current, float) else int(value)
         except ValueError:
             raise SystemExit(f"--set {text!r}: {head} takes a number") from None
     elif isinstance(current, tuple):

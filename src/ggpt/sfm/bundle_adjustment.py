@@ -164,35 +164,35 @@ def _adjuster(opts, ba_config, rec, config: BAConfig, focal0: dict[int, tuple[fl
               rotations0: list = ()):
     """pycolmap's default bundle adjuster, with ``config.focal_prior`` on every camera's focal
     (centred at ``focal0``, by camera id) and ``config.rotation_prior_deg`` on every rotation in
-    ``rotations0`` ((start, the pose's parameter block) pairs). The cost objects go into ``keep``: Ceres does not own
-    them, so they must outlive the solve."""
+    ``rotations0`` ((start, the pose's parameter block) pairs; empty: none). The cost objects go
+    into ``keep``: Ceres does not own them, so they must outlive the solve."""
     import pycolmap
 
     focal = config.refine_focal and config.focal_prior > 0
-    if not (focal or config.rotation_prior_deg > 0):
+    if not (focal or rotations0):
         return pycolmap.create_default_bundle_adjuster(opts, ba_config, rec)
     import pyceres  # noqa: F401 (registers ceres::Problem, the type of ``adjuster.problem``)
 
     adjuster = pycolmap.create_default_ceres_bundle_adjuster(opts, ba_config, rec)
-    for q0, block in rotations0 if config.rotation_prior_deg > 0 else ():
-        problem = adjuster.problem  # a held or gauge-fixed pose is constant: Ceres asks it for no Jacobian
+    problem = adjuster.problem
+    for q0, block in rotations0:  # a held or gauge-fixed pose is constant: Ceres asks it for no Jacobian
         if problem.has_parameter_block(block) and not problem.is_parameter_block_constant(block):
             cost = _rotation_prior_cost(q0, config.rotation_prior_deg)
             keep.append(cost)
-            adjuster.problem.add_residual_block(cost, None, [block])
+            problem.add_residual_block(cost, None, [block])
     for cam_id, f0 in focal0.items() if focal else ():
         camera = rec.camera(cam_id)
         params = camera.params
-        if adjuster.problem.has_parameter_block(params):
+        if problem.has_parameter_block(params):
             cost = _focal_prior_cost(f0, tuple(camera.focal_length_idxs()), config.focal_prior, len(params))
             keep.append(cost)
-            adjuster.problem.add_residual_block(cost, None, [params])
+            problem.add_residual_block(cost, None, [params])
     keep.append(adjuster)  # its problem refers to the costs above: both live until the last pass is read
     return adjuster
 
 
 def _can_take_prior(pycolmap) -> bool:
-    """Whether a focal prior can be added: pycolmap 4.x's Ceres adjuster and pyceres are both there."""
+    """Whether a prior (focal or rotation) can be added: pycolmap 4.x's Ceres adjuster and pyceres are both there."""
     import importlib.util
 
     return hasattr(pycolmap, "create_default_ceres_bundle_adjuster") and importlib.util.find_spec("pyceres") is not None
@@ -295,7 +295,7 @@ def bundle_adjust(cameras: Cameras, points: Tensor, tracks: Tracks, views: list[
               for cam_id, cam in rec.cameras.items()}
     costs: list = []
     rotations0 = [(np.array(p), p) for p in (rec.frame(rec.image(i + 1).frame_id).rig_from_world.params
-                                            for i in views)]
+                                            for i in views)] if config.rotation_prior_deg > 0 else []
     t0 = time.perf_counter()
     init, iterations = float("nan"), 0
     held = sorted(set(held) & set(views))
